@@ -1,0 +1,37 @@
+# Two commands do all the set-up: `make demo` (later) and `make test`. Both go through `make setup`.
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.setup-stamp
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+
+.PHONY: setup test test-all lint format typecheck perf clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml scripts/setup.sh
+	./scripts/setup.sh
+	@touch $(STAMP)
+
+test: setup
+	$(PY) -m pytest -q -m "not slow"
+
+test-all: setup
+	$(PY) -m pytest -q
+
+lint: setup
+	$(VENV)/bin/ruff check src tests
+	$(VENV)/bin/ruff format --check src tests
+
+format: setup
+	$(VENV)/bin/ruff format src tests
+	$(VENV)/bin/ruff check --fix src tests
+
+typecheck: setup
+	$(VENV)/bin/mypy
+
+perf: setup
+	$(VENV)/bin/graspview perf
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

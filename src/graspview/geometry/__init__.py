@@ -1,0 +1,51 @@
+"""SE(3) helpers, pinhole camera and frame conventions (numpy only). See docs/conventions.md."""
+
+from graspview.geometry.camera import (
+    check_intrinsics,
+    fov_deg,
+    intrinsics_from_fov,
+    look_at,
+    project,
+    scale_intrinsics,
+    unproject,
+)
+from graspview.geometry.se3 import (
+    T_CAM_GL_CAM,
+    axis_angle_to_matrix,
+    cam_from_gl,
+    check_pose,
+    gl_from_cam,
+    inv_pose,
+    is_rigid,
+    make_pose,
+    orthonormalize,
+    rot_x,
+    rot_y,
+    rot_z,
+    rotation_angle,
+    transform_points,
+)
+
+__all__ = [
+    "T_CAM_GL_CAM",
+    "axis_angle_to_matrix",
+    "cam_from_gl",
+    "check_intrinsics",
+    "check_pose",
+    "fov_deg",
+    "gl_from_cam",
+    "intrinsics_from_fov",
+    "inv_pose",
+    "is_rigid",
+    "look_at",
+    "make_pose",
+    "orthonormalize",
+    "project",
+    "rot_x",
+    "rot_y",
+    "rot_z",
+    "rotation_angle",
+    "scale_intrinsics",
+    "transform_points",
+    "unproject",
+]
