@@ -40,3 +40,4 @@ class ObjectInfo:
     size_m: tuple[float, float, float]  # axis-aligned extents in the object's own frame
     is_target: bool
     transparent: bool = False
+    colour: str = ""  # the instance's colour word (palette of the object library), for queries
