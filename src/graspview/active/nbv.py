@@ -1,0 +1,165 @@
+"""Render-and-score next-best-view selection (paper, METHOD: "Render-and-Score NBV selection").
+
+Each kinematically feasible candidate pose is rendered off-screen from the current coloured cloud
+(:func:`render_candidate_views`), scored by a :class:`ViewScorer`, the scores are combined as
+``S = w_v s_vis + w_g s_grasp - w_o s_occl`` and the argmax is the NBV
+(:func:`select_next_best_view`). Feasibility is given either as a boolean array or as a callable
+on a pose, e.g. ``robot.check_camera_pose`` (its ``MotionResult.ok`` is used), so any ``Robot``
+works. Infeasible candidates are neither rendered nor scored (a VLM call per candidate is costly).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from graspview.errors import GraspViewError
+from graspview.geometry.se3 import check_pose
+from graspview.perception.base import (
+    CandidateView,
+    ScoreWeights,
+    ScoringContext,
+    ViewScore,
+    ViewScorer,
+)
+
+FloatArray = NDArray[np.float64]
+Feasibility = NDArray[np.bool_] | Sequence[bool] | Callable[[FloatArray], object] | None
+
+
+class NoFeasibleViewError(GraspViewError):
+    """No candidate view is kinematically feasible."""
+
+
+@dataclass(frozen=True)
+class NBVChoice:
+    """The selected view and everything that led to it.
+
+    index: the chosen candidate's index in the candidate array; feasible: (N,) bool; combined: (N,)
+    combined scores, NaN where infeasible; scores: per candidate, ``None`` where infeasible;
+    views: the rendered candidate views, ``None`` where infeasible.
+    """
+
+    index: int
+    T_base_cam: FloatArray
+    score: ViewScore
+    combined_score: float
+    feasible: NDArray[np.bool_]
+    combined: FloatArray
+    scores: tuple[ViewScore | None, ...]
+    views: tuple[CandidateView | None, ...]
+
+
+def feasibility_mask(candidates_T_base_cam: ArrayLike, feasible: Feasibility) -> NDArray[np.bool_]:
+    """(N,) bool from an array, a sequence or a per-pose callable returning bool or MotionResult."""
+    T = check_pose(candidates_T_base_cam, "candidates", batch=True).reshape(-1, 4, 4)
+    if feasible is None:
+        return np.ones(len(T), dtype=bool)
+    if callable(feasible):
+        out = []
+        for pose in T:
+            answer = feasible(pose)
+            ok = getattr(answer, "ok", answer)
+            if not isinstance(ok, (bool, np.bool_)):
+                raise TypeError(
+                    f"a feasibility callable must return bool or a MotionResult, got {type(answer)}"
+                )
+            out.append(bool(ok))
+        return np.array(out, dtype=bool)
+    mask = np.asarray(feasible)
+    if mask.dtype != np.bool_ or mask.shape != (len(T),):
+        raise ValueError(
+            f"feasible must be a ({len(T)},) bool array, got {mask.dtype} {mask.shape}"
+        )
+    return mask
+
+
+def render_candidate_views(
+    candidates_T_base_cam: ArrayLike,
+    points_base: ArrayLike,
+    colors: ArrayLike | None,
+    target_index: ArrayLike,
+    K: ArrayLike,
+    hw: tuple[int, int],
+    *,
+    radius: int = 1,
+    near: float = 0.05,
+    far: float = 3.0,
+) -> list[CandidateView]:
+    """Off-screen renderings of the coloured cloud (N,3 base-frame metres) from each pose.
+
+    ``target_index`` (N,) bool marks target points; a view's ``target_mask`` holds the pixels whose
+    nearest rendered point is a target point.
+    """
+    from graspview.active.render import render_view
+
+    T = check_pose(candidates_T_base_cam, "candidates", batch=True).reshape(-1, 4, 4)
+    P = np.asarray(points_base, dtype=np.float64)
+    is_target = np.asarray(target_index, dtype=bool)
+    if is_target.shape != (len(P),):
+        raise ValueError(f"target_index must be ({len(P)},) bool, got {is_target.shape}")
+    views = []
+    for pose in T:
+        r = render_view(P, colors, pose, K, hw, radius=radius, near=near, far=far)
+        target_mask = np.zeros(r.index.shape, dtype=bool)
+        hit = r.index >= 0
+        target_mask[hit] = is_target[r.index[hit]]
+        views.append(
+            CandidateView(T_base_cam=pose.copy(), rgb=r.rgb, depth=r.depth, target_mask=target_mask)
+        )
+    return views
+
+
+def select_next_best_view(
+    scorer: ViewScorer,
+    candidates_T_base_cam: ArrayLike,
+    context: ScoringContext,
+    *,
+    weights: ScoreWeights | None = None,
+    feasible: Feasibility = None,
+    radius: int = 1,
+    near: float = 0.05,
+    far: float = 3.0,
+) -> NBVChoice:
+    """Render the feasible candidates from ``context``'s cloud, score, and pick the argmax of S.
+
+    Ties go to the lowest candidate index. Raises NoFeasibleViewError when nothing is feasible.
+    """
+    weights = weights if weights is not None else ScoreWeights()
+    T = check_pose(candidates_T_base_cam, "candidates", batch=True).reshape(-1, 4, 4)
+    ok = feasibility_mask(T, feasible)
+    if not ok.any():
+        raise NoFeasibleViewError(f"none of the {len(T)} candidate views is feasible")
+    chosen = np.flatnonzero(ok)
+    views = render_candidate_views(
+        T[chosen], context.points_base, context.colors, context.target_index, context.K,
+        context.hw, radius=radius, near=near, far=far,
+    )  # fmt: skip
+    scored = scorer.score(views, context)
+    if len(scored) != len(views):
+        raise GraspViewError(
+            f"scorer {scorer.name!r} returned {len(scored)} scores for {len(views)} views"
+        )
+    combined = np.full(len(T), np.nan)
+    all_scores: list[ViewScore | None] = [None] * len(T)
+    all_views: list[CandidateView | None] = [None] * len(T)
+    for i, view, s in zip(chosen, views, scored):
+        combined[i] = s.combined(weights)
+        all_scores[i] = s
+        all_views[i] = view
+    best = int(chosen[int(np.argmax(combined[chosen]))])
+    best_score = all_scores[best]
+    assert best_score is not None  # set for every feasible index just above
+    return NBVChoice(
+        index=best,
+        T_base_cam=T[best].copy(),
+        score=best_score,
+        combined_score=float(combined[best]),
+        feasible=ok,
+        combined=combined,
+        scores=tuple(all_scores),
+        views=tuple(all_views),
+    )
