@@ -26,7 +26,9 @@ class TargetNotFound(GraspViewError):
     """The query matched nothing in the image."""
 
     def __init__(self, query: str, detail: str = "") -> None:
-        super().__init__(f"no object matching {query!r} was found" + (f": {detail}" if detail else ""))
+        super().__init__(
+            f"no object matching {query!r} was found" + (f": {detail}" if detail else "")
+        )
         self.query = query
 
 
@@ -97,6 +99,9 @@ class Reconstruction:
     K: (S, 3, 3) float64 intrinsics of the model grid (not of the input images).
     grid_hw: (H, W) of the model grid; input_hw: (H, W) of the input images.
     is_metric: whether units are metres; source: backend label.
+    input_to_grid: optional (3, 3) affine taking input-image pixels ``[u, v, 1]`` to grid pixels,
+    for models whose preprocessing crops (VGGT's crop mode on portrait images); ``None`` means the
+    grid is a plain resize of the whole input image.
     """
 
     depth: NDArray[np.float32]
@@ -108,6 +113,7 @@ class Reconstruction:
     input_hw: tuple[int, int]
     is_metric: bool
     source: str = ""
+    input_to_grid: NDArray[np.float64] | None = None
 
     @property
     def num_views(self) -> int:
@@ -126,7 +132,9 @@ class Reconstruction:
         }
         for name, (got, want) in expect.items():
             if tuple(got) != want:
-                raise ModelOutputError(f"reconstruction {name} has shape {tuple(got)}, expected {want}")
+                raise ModelOutputError(
+                    f"reconstruction {name} has shape {tuple(got)}, expected {want}"
+                )
         for name in ("depth", "confidence", "points_model", "T_cam_model", "K"):
             if not np.all(np.isfinite(getattr(self, name))):
                 raise ModelOutputError(f"reconstruction {name} contains NaN or infinite values")
@@ -144,7 +152,11 @@ class ViewScore:
 
     def combined(self, weights: ScoreWeights) -> float:
         """The paper's ``S = w_v s_vis + w_g s_grasp - w_o s_occl``."""
-        return weights.w_vis * self.s_vis + weights.w_grasp * self.s_grasp - weights.w_occl * self.s_occl
+        return (
+            weights.w_vis * self.s_vis
+            + weights.w_grasp * self.s_grasp
+            - weights.w_occl * self.s_occl
+        )
 
 
 @dataclass(frozen=True)
@@ -199,7 +211,7 @@ class Grounder(Protocol):
     name: str
 
     def ground(self, image: NDArray[np.uint8], query: str) -> Prompts:
-        """Spatial prompts for ``query`` in ``image``; raises TargetNotFound when nothing matches."""
+        """Spatial prompts for ``query`` in ``image``; TargetNotFound when nothing matches."""
         ...
 
 
