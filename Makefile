@@ -1,17 +1,20 @@
-# Two commands do all the set-up: `make demo` (later) and `make test`. Both go through `make setup`.
+# Two commands do all the set-up: `make demo` (the main job) and `make test`. Both run `make setup`.
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.setup-stamp
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup test test-all lint format typecheck perf clean
+.PHONY: setup demo test test-all lint format typecheck perf clean
 
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	./scripts/setup.sh
 	@touch $(STAMP)
+
+demo: setup
+	$(VENV)/bin/graspview demo --out out/demo
 
 test: setup
 	$(PY) -m pytest -q -m "not slow"

@@ -8,4 +8,5 @@ from __future__ import annotations
 
 import graspview.active.catalog
 import graspview.grasping.catalog
-import graspview.perception.catalog  # noqa: F401
+import graspview.perception.catalog
+import graspview.perception.catalog_sim  # noqa: F401

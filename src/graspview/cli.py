@@ -1,0 +1,207 @@
+"""The ``graspview`` command line.
+
+Each command's body imports what it needs, so ``graspview --help`` loads no numerical or
+simulation library (checked by tests/test_cli.py).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(
+    name="graspview",
+    help="RGB-only active-perception robotic grasping in clutter: simulator, pipeline, benchmarks.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+bench_app = typer.Typer(help="Benchmarks that measure the simulator and the pipeline's parts.")
+app.add_typer(bench_app, name="bench")
+
+
+class Occlusion(str, Enum):
+    none = "none"
+    easy = "easy"
+    medium = "medium"
+    hard = "hard"
+
+
+def _emit_json(payload: object) -> None:
+    typer.echo(json.dumps(payload, indent=2, sort_keys=True))
+
+
+@app.command()
+def perf(
+    as_json: Annotated[bool, typer.Option("--json", help="Print the medians as JSON.")] = False,
+    quick: Annotated[bool, typer.Option(help="Small sizes: a smoke run, not the figures.")] = False,
+) -> None:
+    """Time the geometry core (renderer, candidate renders, object extraction) on this machine."""
+    from graspview.perf import format_perf_table, run_perf
+
+    results = run_perf(quick=quick)
+    if as_json:
+        _emit_json(results)
+    else:
+        typer.echo(format_perf_table(results))
+
+
+@app.command()
+def backends(
+    as_json: Annotated[bool, typer.Option("--json", help="Print the list as JSON.")] = False,
+) -> None:
+    """List every registered backend per stage, whether it is available here, and its extra."""
+    from graspview import registry
+
+    rows = [
+        {
+            "stage": s.stage,
+            "name": s.name,
+            "available": s.available(),
+            "missing": s.missing(),
+            "extra": s.extra,
+            "summary": s.summary,
+        }
+        for s in registry.all_specs()
+    ]
+    if as_json:
+        _emit_json(rows)
+        return
+    width = max((len(r["stage"]) + len(r["name"]) for r in rows), default=10) + 3
+    for r in rows:
+        state = "yes" if r["available"] else f"no (pip install 'graspview[{r['extra']}]')"
+        key = f"{r['stage']}/{r['name']}"
+        typer.echo(f"{key:<{width}} {state:<40} {r['summary']}")
+
+
+@app.command()
+def scene(
+    target: Annotated[
+        str, typer.Option(help="One of the eight paper targets, e.g. mango.")
+    ] = "mango",
+    occlusion: Annotated[Occlusion, typer.Option(help="Occlusion level of the initial view.")] = (
+        Occlusion.hard
+    ),
+    distance: Annotated[float, typer.Option(help="Camera-to-target distance (m).")] = 0.5,
+    seed: Annotated[int, typer.Option(help="Scene seed (same seed, same scene).")] = 0,
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/scene"),
+) -> None:
+    """Generate a simulated scene; write rgb.png, seg.png, depth.png and scene.json."""
+    from graspview.sim.scene import scene_command
+
+    raise typer.Exit(scene_command(target, occlusion.value, distance, seed, out))
+
+
+class Mode(str, Enum):
+    mv = "mv"
+    sv = "sv"
+    rgbd = "rgbd"
+
+
+@app.command()
+def demo(
+    query: Annotated[str, typer.Option(help="Language query naming one of the eight targets.")] = (
+        "the mango"
+    ),
+    mode: Annotated[Mode, typer.Option(help="mv (NBV), sv (single view) or rgbd (baseline).")] = (
+        Mode.mv
+    ),
+    nbv: Annotated[int, typer.Option(help="NBV budget in mv mode.")] = 2,
+    occlusion: Annotated[Occlusion, typer.Option(help="Occlusion level of the initial view.")] = (
+        Occlusion.hard
+    ),
+    distance: Annotated[float, typer.Option(help="Initial camera-to-target distance (m).")] = 0.5,
+    seed: Annotated[int, typer.Option(help="Scene and episode seed.")] = 0,
+    geometry: Annotated[str, typer.Option(help="Geometry backend (graspview backends).")] = (
+        "emulated"
+    ),
+    grounding: Annotated[str, typer.Option(help="Grounding backend.")] = "oracle",
+    segmentation: Annotated[str, typer.Option(help="Segmentation backend.")] = "oracle",
+    scorer: Annotated[str, typer.Option(help="View scorer backend.")] = "heuristic",
+    planner: Annotated[str, typer.Option(help="Grasp planner backend.")] = "antipodal",
+    scale: Annotated[str, typer.Option(help="Metric scale: auto, motion, table_plane, fixed.")] = (
+        "auto"
+    ),
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/demo"),
+    quiet: Annotated[bool, typer.Option(help="No progress display.")] = False,
+) -> None:
+    """The main job: one simulated episode end to end; writes result.json and report.html."""
+    from graspview.demo import DemoOptions, demo_command
+
+    options = DemoOptions(
+        query=query, mode=mode.value, nbv=nbv, occlusion=occlusion.value, distance_m=distance,
+        seed=seed, geometry=geometry, grounding=grounding, segmentation=segmentation,
+        scorer=scorer, planner=planner, scale=scale,
+    )  # fmt: skip
+    raise typer.Exit(demo_command(options, out, quiet=quiet))
+
+
+@bench_app.command("physics")
+def bench_physics(
+    trials: Annotated[int, typer.Option(help="Grasps per object.")] = 5,
+    seed: Annotated[int, typer.Option(help="Base seed.")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON only.")] = False,
+) -> None:
+    """Scripted grasps from true object poses on a clear table (gripper, friction, objects)."""
+    from graspview.sim.physics import physics_bench
+
+    result = physics_bench(trials=trials, seed=seed)
+    if as_json:
+        _emit_json(result)
+    else:
+        typer.echo(f"success rate {result['success_rate']:.2f} over {result['trials']} trials")
+        for name, rate in sorted(result["per_object"].items()):
+            typer.echo(f"  {name:<20} {rate:.2f}")
+
+
+@bench_app.command("planner")
+def bench_planner(
+    trials: Annotated[int, typer.Option(help="Placements per object.")] = 10,
+    clutter_trials: Annotated[int, typer.Option(help="Cluttered scenes.")] = 20,
+    seed: Annotated[int, typer.Option(help="Base seed.")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON only.")] = False,
+) -> None:
+    """Grasp planner + physical execution from one true-depth view: isolated and cluttered."""
+    from graspview.grasping.bench import planner_bench
+
+    result = planner_bench(trials=trials, clutter_trials=clutter_trials, seed=seed)
+    if as_json:
+        _emit_json(result)
+    else:
+        typer.echo(
+            f"isolated success {result['success_rate']:.2f}, clutter success "
+            f"{result['clutter_success_rate']:.2f}, plan median {result['plan_ms_median']:.1f} ms"
+        )
+        for name, rate in sorted(result["per_object"].items()):
+            typer.echo(f"  {name:<20} {rate:.2f}")
+
+
+@bench_app.command("perception-quality")
+def bench_perception_quality(
+    n_nbv: Annotated[int, typer.Option(help="Hard-occlusion scenes for the scorer bar.")] = 40,
+    n_scale: Annotated[int, typer.Option(help="Two-view scenes for the scale bar.")] = 16,
+    seed: Annotated[int, typer.Option(help="Base seed.")] = 0,
+    out: Annotated[Path | None, typer.Option(help="Write the JSON here too.")] = None,
+) -> None:
+    """Issue 4's bars: emulated scale recovery, heuristic vs random vs oracle view choice."""
+    from graspview.bench.perception_quality import perception_quality_command
+
+    raise typer.Exit(
+        perception_quality_command(n_nbv_scenes=n_nbv, n_scale_scenes=n_scale, seed=seed, out=out)
+    )
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

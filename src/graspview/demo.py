@@ -1,0 +1,134 @@
+"""``graspview demo``: the main job — one simulated episode end to end, with a report.
+
+A seeded cluttered scene (hard occlusion by default) is generated, the query picks one of the
+paper's eight targets, and the GraspView pipeline runs with the CPU backends. Everything that
+produced a number is labelled in ``result.json`` and ``report.html``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from graspview.episode import EpisodeArtifacts, EpisodeResult, EpisodeStatus
+from graspview.pipeline import GraspView, PipelineConfig
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    query: str = "the mango"
+    mode: str = "mv"
+    nbv: int = 2
+    occlusion: str = "hard"
+    distance_m: float = 0.5
+    seed: int = 0
+    geometry: str = "emulated"
+    grounding: str = "oracle"
+    segmentation: str = "oracle"
+    scorer: str = "heuristic"
+    planner: str = "antipodal"
+    scale: str = "auto"
+
+
+def target_kind_for_query(query: str) -> str:
+    """The paper target a query names (scene generation needs to know which to occlude)."""
+    from graspview.sim.objects import TARGETS, query_score
+
+    scores = {kind: query_score(query, kind) for kind in TARGETS}
+    best = max(scores, key=lambda k: scores[k])
+    if scores[best] <= 0:
+        raise ValueError(
+            f"the query {query!r} names none of the eight targets: {', '.join(TARGETS)}"
+        )
+    return best
+
+
+def run_episode(
+    options: DemoOptions, *, progress: Callable[[str], None] | None = None
+) -> tuple[EpisodeResult, EpisodeArtifacts]:
+    """Generate the scene for ``options`` and run one episode on it."""
+    from graspview.sim.scene import make_scene, visible_fraction
+    from graspview.sim.sensors import D455DepthModel
+
+    say = progress or (lambda message: None)
+    kind = target_kind_for_query(options.query)
+    say(f"generating a {options.occlusion}-occlusion scene for the {kind} (seed {options.seed})")
+    t0 = time.perf_counter()
+    scene = make_scene(kind, options.occlusion, options.distance_m, options.seed)
+    scene_ms = 1e3 * (time.perf_counter() - t0)
+    robot = scene.robot
+    if options.mode == "rgbd":
+        robot.depth_sensor = D455DepthModel()
+    objects = scene.world.objects
+    config = PipelineConfig(
+        mode=options.mode,
+        nbv_budget=options.nbv if options.mode == "mv" else 0,
+        geometry=options.geometry,
+        grounding=options.grounding,
+        segmentation=options.segmentation,
+        scorer=options.scorer,
+        planner=options.planner,
+        scale=options.scale,
+        seed=options.seed,
+        backend_options={
+            "geometry": {"seed": options.seed, "objects": objects}
+            if options.geometry == "emulated"
+            else {},
+            "grounding": {"objects": objects} if options.grounding == "oracle" else {},
+            "scorer": {"seed": options.seed} if options.scorer == "random" else {},
+        },
+    )
+    system = GraspView(
+        config,
+        truth_visible_fraction=lambda T: visible_fraction(scene.world, T, scene.target),
+        progress=say,
+    )
+    info = scene.to_dict()
+    result = system.run(robot, options.query, scene=info)
+    timings = dict(result.timings_ms)
+    timings["scene_generation"] = round(scene_ms, 2)
+    from dataclasses import replace
+
+    result = replace(result, timings_ms=timings)
+    return result, system.last_artifacts
+
+
+def demo_command(options: DemoOptions, out: Path, *, quiet: bool = False) -> int:
+    """Run the demo, write ``result.json`` and ``report.html`` (and ``episode.rrd`` with viz)."""
+    from rich.console import Console
+
+    console = Console(stderr=True, quiet=quiet)
+    t0 = time.perf_counter()
+
+    def progress(message: str) -> None:
+        console.print(f"[dim]{time.perf_counter() - t0:6.1f}s[/dim] {message}")
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    result, artifacts = run_episode(options, progress=progress)
+    (out / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
+    written = [out / "result.json"]
+    from graspview.report import write_report
+
+    written.append(write_report(result, artifacts, out))
+    try:
+        from graspview.report import write_rerun
+
+        written.append(write_rerun(result, artifacts, out / "episode.rrd"))
+    except ImportError:
+        pass  # the viz extra is optional; the HTML report is complete without it
+    colour = "green" if result.success else "red"
+    console.print(
+        f"[{colour}]{result.status.value}[/{colour}]: {result.reason}\n"
+        f"backends: {', '.join(f'{k}={v}' for k, v in sorted(result.backends.items()))}\n"
+        f"NBVs: {result.nbv_count}, lambda: {_fmt(result.scale)} (true {_fmt(result.scale_true)}), "
+        f"wall time {time.perf_counter() - t0:.1f} s\n" + "\n".join(f"wrote {p}" for p in written)
+    )
+    return 0 if result.status is not EpisodeStatus.ERROR else 1
+
+
+def _fmt(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.3f}"

@@ -1,0 +1,195 @@
+"""What one episode returns: a JSON-serialisable result, and the images and clouds a report shows.
+
+``EpisodeResult`` is the record (``result.json``); ``EpisodeArtifacts`` holds arrays for the report
+and recordings and is never serialised into ``result.json``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class EpisodeStatus(str, enum.Enum):
+    SUCCESS = "success"
+    GRASP_FAILED = "grasp_failed"  # grasps were executed and none held the target
+    TARGET_NOT_FOUND = "target_not_found"
+    NO_FEASIBLE_VIEW = "no_feasible_view"  # no NBV candidate passed IK / limits / collision
+    NO_GRASP = "no_grasp"  # the planner found no collision-free grasp
+    NO_FEASIBLE_GRASP = "no_feasible_grasp"  # grasps exist but none passed IK / collision checks
+    NO_VALID_DEPTH = "no_valid_depth"  # RGB-D baseline: the sensor returned (almost) no depth
+    RECONSTRUCTION_FAILED = "reconstruction_failed"
+    SCALE_FAILED = "scale_failed"  # metric alignment undefined (no motion, no table plane)
+    INVALID_INPUT = "invalid_input"
+    ERROR = "error"  # an unexpected exception, caught at the episode boundary
+
+
+@dataclass(frozen=True)
+class CandidateRecord:
+    """One NBV candidate: pose, feasibility and scores (scores are NaN when infeasible)."""
+
+    T_base_cam: list[list[float]]
+    feasible: bool
+    reason: str
+    s_vis: float = math.nan
+    s_grasp: float = math.nan
+    s_occl: float = math.nan
+    score: float = math.nan
+    true_visible_fraction: float | None = None
+
+
+@dataclass(frozen=True)
+class NBVStep:
+    step: int
+    candidates: tuple[CandidateRecord, ...]
+    chosen: int | None  # index into candidates, None when nothing was feasible
+
+
+@dataclass(frozen=True)
+class ViewRecord:
+    """A captured view; ``role`` is ``initial``, ``nbv`` or ``stereo`` (small-baseline partner)."""
+
+    index: int
+    role: str
+    T_base_cam: list[list[float]]
+    true_visible_fraction: float | None = None
+    mask_area_px: int | None = None
+    regrasp_score: float | None = None  # S' used to choose the grasp view
+
+
+@dataclass(frozen=True)
+class AttemptRecord:
+    rank: int
+    score: float
+    width_m: float
+    T_base_tcp: list[list[float]]
+    status: str  # ok, ik_failed, collision, empty_grasp, slipped, ...
+    reason: str
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """The episode record. ``to_dict()`` gives ``result.json``."""
+
+    status: EpisodeStatus
+    reason: str
+    query: str
+    mode: str
+    backends: dict[str, str]
+    nbv_count: int = 0
+    views: tuple[ViewRecord, ...] = ()
+    nbv_steps: tuple[NBVStep, ...] = ()
+    grasp_view: int | None = None
+    scale: float | None = None  # lambda: model units -> metres
+    scale_source: str = ""  # motion, table_plane, fixed, metric
+    scale_true: float | None = None  # sim only: the true lambda
+    pose_errors: dict[str, float] = field(default_factory=dict)
+    chosen_grasp: AttemptRecord | None = None
+    attempts: tuple[AttemptRecord, ...] = ()
+    object_points: int = 0
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    scene: dict[str, Any] = field(default_factory=dict)  # sim: target, occlusion, seed, ...
+    seed: int | None = None
+
+    @property
+    def success(self) -> bool:
+        return self.status is EpisodeStatus.SUCCESS
+
+    @property
+    def scale_error(self) -> float | None:
+        if self.scale is None or self.scale_true is None or self.scale_true == 0:
+            return None
+        return abs(self.scale - self.scale_true) / abs(self.scale_true)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _jsonable(
+            {
+                "status": self.status.value,
+                "success": self.success,
+                "reason": self.reason,
+                "query": self.query,
+                "mode": self.mode,
+                "backends": self.backends,
+                "nbv_count": self.nbv_count,
+                "views": self.views,
+                "nbv_steps": self.nbv_steps,
+                "grasp_view": self.grasp_view,
+                "lambda": self.scale,
+                "lambda_source": self.scale_source,
+                "lambda_true": self.scale_true,
+                "lambda_rel_error": self.scale_error,
+                "pose_errors": self.pose_errors,
+                "chosen_grasp": self.chosen_grasp,
+                "attempts": self.attempts,
+                "object_points": self.object_points,
+                "timings_ms": self.timings_ms,
+                "scene": self.scene,
+                "seed": self.seed,
+            }
+        )
+
+
+def _jsonable(value: Any) -> Any:
+    """Dataclasses, enums, numpy scalars/arrays and NaN (-> None) to plain JSON values."""
+    import dataclasses
+
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, enum.Enum):
+        return value.value
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        f = float(value)
+        return None if not math.isfinite(f) else f
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (np.bool_,)):
+        return bool(value)
+    return value
+
+
+@dataclass(frozen=True)
+class CandidateImage:
+    """A candidate's rendering for the report, with its scores (NaN when infeasible)."""
+
+    rgb: NDArray[np.uint8]
+    feasible: bool
+    score: float
+    s_vis: float
+    s_grasp: float
+    s_occl: float
+    chosen: bool
+
+
+@dataclass(frozen=True)
+class EpisodeArtifacts:
+    """Arrays an episode produced, for the report and recordings (not part of result.json).
+
+    captured_rgb[i] / captured_masks[i]: each captured view and its target mask (image size).
+    candidate_images[step]: the renderings of NBV step ``step``. fused_points_base / fused_colors:
+    the fused scene cloud (N,3) metres / (N,3) uint8; object_points_base: the target cloud.
+    grasp_overlay: the grasp view with the chosen grasp drawn, when a grasp was planned.
+    """
+
+    captured_rgb: tuple[NDArray[np.uint8], ...] = ()
+    captured_masks: tuple[NDArray[np.bool_], ...] = ()
+    candidate_images: tuple[tuple[CandidateImage, ...], ...] = ()
+    fused_points_base: NDArray[np.float64] | None = None
+    fused_colors: NDArray[np.uint8] | None = None
+    object_points_base: NDArray[np.float64] | None = None
+    grasp_overlay: NDArray[np.uint8] | None = None
+    grasp_T_base_tcp: NDArray[np.float64] | None = None
+    K: NDArray[np.float64] | None = None
+    T_base_cam: tuple[NDArray[np.float64], ...] = ()
+    grasp_view: int | None = None  # index into the captured views of the grasp view
+    grasp_width_m: float | None = None

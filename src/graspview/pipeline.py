@@ -1,0 +1,905 @@
+"""The GraspView episode: single view (SV), multi-view with an NBV budget (MV), the RGB-D baseline.
+
+``GraspView(config).run(robot, query)`` follows the paper's METHOD section:
+
+1. capture the initial wrist view, ground the query, segment the target;
+2. reconstruct the view (up to scale), give it a metric scale, extract the object cloud and its
+   centroid in the base frame;
+3. NBV loop (``mv``): conical candidates around the centroid -> feasibility (IK, limits, collision,
+   through the robot) -> render every feasible candidate from the coloured cloud -> score -> move to
+   the best -> capture -> multi-view reconstruction with the best view first -> fused masks ->
+   object cloud -> metric alignment from the robot's motion; stop early when no candidate is
+   expected to show more than the current view;
+4. re-score the traversed views with visibility-first weights (S') to pick the grasp view, plan
+   grasps in that camera's frame, post-process to base-frame TCP poses and execute with fallbacks;
+   when every grasp fails and NBV budget remains, re-enter the NBV loop once.
+
+``rgbd`` is the paper's baseline: one view, depth from the robot's depth sensor model, the same
+object extraction, planning and execution.
+
+An episode never raises: every failure becomes an :class:`~graspview.episode.EpisodeResult` with a
+status and a human reason. No motion is commanded that the robot has not checked first.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from graspview import registry
+from graspview.active.candidates import conical_candidates
+from graspview.active.nbv import NoFeasibleViewError, select_next_best_view
+from graspview.alignment import DegenerateMotionError, fit_scale, pose_errors, predict_base_cam
+from graspview.episode import (
+    AttemptRecord,
+    CandidateImage,
+    CandidateRecord,
+    EpisodeArtifacts,
+    EpisodeResult,
+    EpisodeStatus,
+    NBVStep,
+    ViewRecord,
+)
+from graspview.errors import GraspViewError
+from graspview.geometry.se3 import inv_pose, transform_points
+from graspview.perception.base import (
+    EmptyMaskError,
+    InvalidImageError,
+    Mask,
+    Reconstruction,
+    ReconstructionHints,
+    ScoreWeights,
+    ScoringContext,
+    TargetNotFound,
+)
+from graspview.pointcloud.extract import ExtractionConfig, extract_object
+from graspview.pointcloud.plane import fit_plane_ransac
+from graspview.robots.base import Observation, Robot
+
+log = logging.getLogger(__name__)
+
+MODES = ("mv", "sv", "rgbd")
+SCALE_SOURCES = ("auto", "motion", "table_plane", "fixed")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Everything an episode needs to know. Backends are registry names (``graspview backends``).
+
+    Angles in degrees, distances in metres. ``scale``: ``auto`` uses the robot's motion in ``mv``
+    (the paper's online metric alignment) and the known table plane in ``sv``; ``fixed`` keeps
+    lambda = 1 (the paper's "w/o align" ablation). ``table_height_base``: the table top's z in the
+    base frame, known from the cell (kinematics), used by the ``table_plane`` scale source.
+    """
+
+    mode: str = "mv"
+    nbv_budget: int = 2
+    geometry: str = "emulated"
+    grounding: str = "oracle"
+    segmentation: str = "oracle"
+    scorer: str = "heuristic"
+    planner: str = "antipodal"
+    scale: str = "auto"
+    table_height_base: float | None = 0.0
+    alpha_max_deg: float = 35.0
+    n_alpha: int = 3
+    n_beta: int = 8
+    weights: ScoreWeights = field(default_factory=ScoreWeights)
+    # S' for the grasp view: complete visibility first, occlusion penalised (the paper's S').
+    regrasp_weights: ScoreWeights = field(
+        default_factory=lambda: ScoreWeights(w_vis=1.0, w_grasp=0.25, w_occl=1.0)
+    )
+    early_stop_min_gain: float = 0.02  # stop when no candidate beats the current view by this
+    revisit_distance_m: float = 0.03  # candidates this close to a captured view add nothing
+    confidence_quantile: float = 0.1  # drop the least confident fraction of each view's points
+    min_object_points: int = 30
+    extraction: ExtractionConfig = field(default_factory=ExtractionConfig)
+    max_grasp_attempts: int = 5
+    pregrasp_offset_m: float = 0.10
+    reenter_nbv_on_failure: bool = True
+    render_radius: int = 1
+    seed: int = 0
+    backend_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.scale not in SCALE_SOURCES:
+            raise ValueError(f"scale must be one of {SCALE_SOURCES}, got {self.scale!r}")
+        if self.nbv_budget < 0:
+            raise ValueError(f"nbv_budget must be >= 0, got {self.nbv_budget}")
+        if self.mode == "mv" and self.nbv_budget < 1:
+            raise ValueError("mode 'mv' needs nbv_budget >= 1 (use mode 'sv' for no NBV)")
+        if not 0.0 < self.alpha_max_deg <= 90.0:
+            raise ValueError(f"alpha_max_deg must be in (0, 90], got {self.alpha_max_deg}")
+
+    @property
+    def effective_budget(self) -> int:
+        return self.nbv_budget if self.mode == "mv" else 0
+
+
+class EpisodeFailure(GraspViewError):
+    """Raised inside an episode to end it with a status; caught by :meth:`GraspView.run`."""
+
+    def __init__(self, status: EpisodeStatus, reason: str) -> None:
+        super().__init__(reason)
+        self.status = status
+        self.reason = reason
+
+
+@dataclass
+class _Capture:
+    observation: Observation
+    role: str
+    mask: Mask | None = None
+
+
+@dataclass
+class _Fused:
+    """The current reconstruction in the base frame (metres)."""
+
+    points_base: NDArray[np.float64]
+    colors: NDArray[np.uint8]
+    target: NDArray[np.bool_]  # which points belong to the extracted target cloud
+    object_points_base: NDArray[np.float64]
+    center_base: NDArray[np.float64]
+    scale: float
+    scale_source: str
+    reconstruction: Reconstruction | None
+    order: list[int]  # capture indices in reconstruction order (best view first)
+
+
+ProgressFn = Callable[[str], None]
+
+
+class GraspView:
+    """One configured system. ``run`` executes one episode on a robot; it never raises."""
+
+    def __init__(
+        self,
+        config: PipelineConfig | None = None,
+        *,
+        grounder: Any = None,
+        segmenter: Any = None,
+        reconstructor: Any = None,
+        scorer: Any = None,
+        planner: Any = None,
+        truth_visible_fraction: Callable[[NDArray[np.float64]], float] | None = None,
+        progress: ProgressFn | None = None,
+    ) -> None:
+        self.config = config or PipelineConfig()
+        cfg = self.config
+        self._labels: dict[str, str] = {}
+        self.grounder = self._backend("grounding", cfg.grounding, grounder)
+        self.segmenter = self._backend("segmentation", cfg.segmentation, segmenter)
+        if cfg.mode == "rgbd":
+            self.reconstructor = None
+            self.scorer = None
+            self._labels["geometry"] = "depth-sensor (d455-like)"
+        else:
+            self.reconstructor = self._backend("geometry", cfg.geometry, reconstructor)
+            self.scorer = self._backend("scorer", cfg.scorer, scorer)
+        self.planner = self._backend("planner", cfg.planner, planner)
+        self.truth_visible_fraction = truth_visible_fraction
+        self.progress = progress or (lambda message: None)
+
+    def _backend(self, stage: str, name: str, given: Any) -> Any:
+        """The injected backend, or the registry's ``name``; records the label results carry."""
+        if given is not None:
+            self._labels[stage] = _label(given)
+            return given
+        self._labels[stage] = registry.spec(stage, name).label
+        return registry.build(stage, name, **self.config.backend_options.get(stage, {}))
+
+    def backend_labels(self) -> dict[str, str]:
+        """Stage -> backend label (e.g. ``oracle (sim)``), as written in every result."""
+        return dict(self._labels)
+
+    def run(
+        self, robot: Robot, query: str, *, scene: dict[str, Any] | None = None
+    ) -> EpisodeResult:
+        """One episode. Returns a result; the matching arrays are in ``self.last_artifacts``."""
+        episode = _Episode(self, robot, query, scene or {})
+        result = episode.run()
+        self.last_artifacts = episode.artifacts()
+        return result
+
+
+def _label(backend: Any) -> str:
+    name = getattr(backend, "name", None) or type(backend).__name__
+    return str(name)
+
+
+class _Episode:
+    """The state of one episode; methods are the pipeline's stages."""
+
+    def __init__(self, system: GraspView, robot: Robot, query: str, scene: dict[str, Any]) -> None:
+        self.system = system
+        self.cfg = system.config
+        self.robot = robot
+        self.query = query
+        self.scene = scene
+        self.rng = np.random.default_rng(self.cfg.seed)
+        self.captures: list[_Capture] = []
+        self.nbv_steps: list[NBVStep] = []
+        self.candidate_images: list[tuple[CandidateImage, ...]] = []
+        self.timings: dict[str, float] = {}
+        self.attempts: list[AttemptRecord] = []
+        self.fused: _Fused | None = None
+        self.grasp_view: int | None = None
+        self.regrasp_scores: dict[int, float] = {}
+        self.pose_errors: dict[str, float] = {}
+        self.scale_true: float | None = None
+        self.chosen: AttemptRecord | None = None
+        self.grasp_T_base_tcp: NDArray[np.float64] | None = None
+
+    # --- bookkeeping ------------------------------------------------------------------------
+    @contextmanager
+    def timed(self, stage: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[stage] = self.timings.get(stage, 0.0) + 1e3 * (time.perf_counter() - t0)
+
+    def say(self, message: str) -> None:
+        self.system.progress(message)
+        log.info(message)
+
+    def result(self, status: EpisodeStatus, reason: str) -> EpisodeResult:
+        views = []
+        for i, cap in enumerate(self.captures):
+            T = cap.observation.T_base_cam
+            views.append(
+                ViewRecord(
+                    index=i,
+                    role=cap.role,
+                    T_base_cam=T.tolist(),
+                    true_visible_fraction=self._true_visible(T),
+                    mask_area_px=None if cap.mask is None else cap.mask.area,
+                    regrasp_score=self.regrasp_scores.get(i),
+                )
+            )
+        fused = self.fused
+        return EpisodeResult(
+            status=status,
+            reason=reason,
+            query=self.query,
+            mode=self.cfg.mode,
+            backends=self.system.backend_labels(),
+            nbv_count=sum(1 for c in self.captures if c.role == "nbv"),
+            views=tuple(views),
+            nbv_steps=tuple(self.nbv_steps),
+            grasp_view=self.grasp_view,
+            scale=None if fused is None else fused.scale,
+            scale_source="" if fused is None else fused.scale_source,
+            scale_true=self.scale_true,
+            pose_errors=dict(self.pose_errors),
+            chosen_grasp=self.chosen,
+            attempts=tuple(self.attempts),
+            object_points=0 if fused is None else len(fused.object_points_base),
+            timings_ms={k: round(v, 2) for k, v in self.timings.items()},
+            scene=self.scene,
+            seed=self.cfg.seed,
+        )
+
+    def artifacts(self) -> EpisodeArtifacts:
+        fused = self.fused
+        return EpisodeArtifacts(
+            captured_rgb=tuple(c.observation.rgb for c in self.captures),
+            captured_masks=tuple(
+                c.mask.mask if c.mask is not None else np.zeros(c.observation.hw, bool)
+                for c in self.captures
+            ),
+            candidate_images=tuple(self.candidate_images),
+            fused_points_base=None if fused is None else fused.points_base,
+            fused_colors=None if fused is None else fused.colors,
+            object_points_base=None if fused is None else fused.object_points_base,
+            grasp_T_base_tcp=self.grasp_T_base_tcp,
+            K=self.robot.K,
+            T_base_cam=tuple(c.observation.T_base_cam for c in self.captures),
+            grasp_view=self.grasp_view,
+            grasp_width_m=None if self.chosen is None else self.chosen.width_m,
+        )
+
+    def _true_visible(self, T_base_cam: NDArray[np.float64]) -> float | None:
+        fn = self.system.truth_visible_fraction
+        if fn is None:
+            return None
+        try:
+            return float(fn(T_base_cam))
+        except Exception:  # a sim-only measurement must never end an episode
+            log.exception("true visible fraction failed")
+            return None
+
+    # --- the episode ------------------------------------------------------------------------
+    def run(self) -> EpisodeResult:
+        t0 = time.perf_counter()
+        try:
+            if not isinstance(self.query, str) or not self.query.strip():
+                raise EpisodeFailure(EpisodeStatus.INVALID_INPUT, "the query is empty")
+            if self.cfg.mode == "rgbd":
+                status, reason = self._run_rgbd()
+            else:
+                status, reason = self._run_rgb()
+        except EpisodeFailure as failure:
+            status, reason = failure.status, failure.reason
+        except TargetNotFound as exc:
+            status, reason = EpisodeStatus.TARGET_NOT_FOUND, str(exc)
+        except (InvalidImageError, ValueError) as exc:
+            log.exception("invalid input")
+            status, reason = EpisodeStatus.INVALID_INPUT, f"{type(exc).__name__}: {exc}"
+        except Exception as exc:  # the episode boundary: report, never crash the caller
+            log.exception("episode failed")
+            status, reason = EpisodeStatus.ERROR, f"{type(exc).__name__}: {exc}"
+        self.timings["total"] = 1e3 * (time.perf_counter() - t0)
+        self.say(f"episode ended: {status.value} ({reason})")
+        return self.result(status, reason)
+
+    def _capture(self, role: str) -> _Capture:
+        with self.timed("capture"):
+            obs = self.robot.capture()
+        for backend in (self.system.grounder, self.system.segmenter):
+            observe = getattr(backend, "observe", None)
+            if callable(observe):  # simulator stand-ins read the truth of each capture
+                observe(obs)
+        cap = _Capture(obs, role)
+        self.captures.append(cap)
+        return cap
+
+    def _segment(self, cap: _Capture, *, required: bool) -> Mask | None:
+        """Ground and segment one capture; the initial view must contain the target."""
+        try:
+            with self.timed("grounding"):
+                prompts = self.system.grounder.ground(cap.observation.rgb, self.query)
+            with self.timed("segmentation"):
+                mask = self.system.segmenter.segment(cap.observation.rgb, prompts)
+        except (TargetNotFound, EmptyMaskError) as exc:
+            if required:
+                if isinstance(exc, TargetNotFound):
+                    raise
+                raise EpisodeFailure(EpisodeStatus.TARGET_NOT_FOUND, str(exc)) from exc
+            self.say(f"target not segmented in view {len(self.captures) - 1}: {exc}")
+            return None
+        cap.mask = mask
+        return mask
+
+    # --- RGB-only: SV and MV --------------------------------------------------------------------
+    def _run_rgb(self) -> tuple[EpisodeStatus, str]:
+        cfg = self.cfg
+        self.say("capturing the initial view")
+        first = self._capture("initial")
+        self._segment(first, required=True)
+        self.say("reconstructing the initial view")
+        self.fused = self._reconstruct()
+        budget = cfg.effective_budget
+        reentered = False
+        while True:
+            while self._nbv_count() < budget:
+                if not self._nbv_step():
+                    break
+            status, reason = self._grasp()
+            if status is EpisodeStatus.SUCCESS:
+                return status, reason
+            retryable = status in (EpisodeStatus.GRASP_FAILED, EpisodeStatus.NO_FEASIBLE_GRASP)
+            if (
+                cfg.reenter_nbv_on_failure
+                and retryable
+                and not reentered
+                and self._nbv_count() < budget
+                and self._nbv_step()
+            ):
+                reentered = True
+                self.say("every grasp failed: re-entering NBV once")
+                continue
+            return status, reason
+
+    def _nbv_count(self) -> int:
+        return sum(1 for c in self.captures if c.role == "nbv")
+
+    def _scoring_context(self, fused: _Fused) -> ScoringContext:
+        return ScoringContext(
+            query=self.query,
+            K=np.asarray(self.robot.K, dtype=np.float64),
+            hw=self.robot.image_hw,
+            points_base=fused.points_base,
+            colors=fused.colors,
+            target_index=fused.target,
+            center_base=fused.center_base,
+            observed_T_base_cam=np.stack([c.observation.T_base_cam for c in self.captures]),
+            truth_visible_fraction=self.system.truth_visible_fraction,
+        )
+
+    def _nbv_step(self) -> bool:
+        """Choose, move to and capture one next-best view; False when the loop should stop."""
+        cfg = self.cfg
+        fused = self.fused
+        assert fused is not None  # set by _reconstruct before any NBV step
+        step = len(self.nbv_steps)
+        current = self.robot.T_base_cam()
+        self.say(f"NBV {step + 1}: sampling candidates")
+        with self.timed("candidates"):
+            candidates = conical_candidates(
+                current, fused.center_base, math.radians(cfg.alpha_max_deg), cfg.n_alpha, cfg.n_beta
+            )
+        with self.timed("feasibility"):
+            feasible, reasons = self._feasibility(candidates)
+        if not feasible.any():
+            self.nbv_steps.append(
+                NBVStep(
+                    step,
+                    tuple(
+                        CandidateRecord(T.tolist(), False, r) for T, r in zip(candidates, reasons)
+                    ),
+                    None,
+                )
+            )
+            if self._nbv_count() == 0 and step == 0:
+                raise EpisodeFailure(
+                    EpisodeStatus.NO_FEASIBLE_VIEW,
+                    f"none of the {len(candidates)} NBV candidates is feasible "
+                    f"({_reason_summary(reasons)})",
+                )
+            self.say("no feasible candidate: NBV loop ends")
+            return False
+        context = self._scoring_context(fused)
+        # The current view is scored with the candidates so the loop can stop when nothing beats it.
+        poses = np.concatenate([candidates, current[None]], axis=0)
+        feasible_all = np.concatenate([feasible, [True]])
+        self.say(f"NBV {step + 1}: rendering and scoring {int(feasible.sum())} candidates")
+        with self.timed("render_score"):
+            try:
+                choice = select_next_best_view(
+                    self.system.scorer,
+                    poses,
+                    context,
+                    weights=cfg.weights,
+                    feasible=feasible_all,
+                    radius=cfg.render_radius,
+                )
+            except NoFeasibleViewError as exc:  # pragma: no cover - guarded above
+                raise EpisodeFailure(EpisodeStatus.NO_FEASIBLE_VIEW, str(exc)) from exc
+        n = len(candidates)
+        combined = choice.combined[:n]
+        best = int(np.nanargmax(np.where(feasible, combined, -np.inf)))
+        current_score = float(choice.combined[n])
+        records = []
+        images = []
+        for i in range(n):
+            s = choice.scores[i]
+            truth = self._true_visible(candidates[i]) if feasible[i] else None
+            records.append(
+                CandidateRecord(
+                    T_base_cam=candidates[i].tolist(),
+                    feasible=bool(feasible[i]),
+                    reason=reasons[i],
+                    s_vis=math.nan if s is None else s.s_vis,
+                    s_grasp=math.nan if s is None else s.s_grasp,
+                    s_occl=math.nan if s is None else s.s_occl,
+                    score=float(combined[i]),
+                    true_visible_fraction=truth,
+                )
+            )
+            view = choice.views[i]
+            images.append(
+                CandidateImage(
+                    rgb=view.rgb
+                    if view is not None
+                    else np.zeros((*self.robot.image_hw, 3), np.uint8),
+                    feasible=bool(feasible[i]),
+                    score=float(combined[i]),
+                    s_vis=records[-1].s_vis,
+                    s_grasp=records[-1].s_grasp,
+                    s_occl=records[-1].s_occl,
+                    chosen=False,
+                )
+            )
+        gain = float(combined[best]) - current_score
+        stop = gain < cfg.early_stop_min_gain
+        chosen = None if stop else best
+        if chosen is not None:
+            images[chosen] = replace(images[chosen], chosen=True)
+        self.nbv_steps.append(NBVStep(step, tuple(records), chosen))
+        self.candidate_images.append(tuple(images))
+        if stop:
+            self.say(
+                f"NBV {step + 1}: no candidate beats the current view (gain {gain:+.3f}): stopping"
+            )
+            return False
+        self.say(f"NBV {step + 1}: moving to candidate {best} (S={combined[best]:.3f})")
+        with self.timed("move"):
+            motion = self.robot.move_camera_to(candidates[best])
+        if not motion.ok:
+            # Checked moments ago; a refusal now is reported and ends the NBV loop, nothing moves.
+            self.say(f"move to the chosen view refused: {motion.status.value} {motion.reason}")
+            return False
+        cap = self._capture("nbv")
+        self._segment(cap, required=False)
+        self.say(f"NBV {step + 1}: multi-view reconstruction of {len(self.captures)} views")
+        self.fused = self._reconstruct(best_view=len(self.captures) - 1)
+        return True
+
+    def _feasibility(self, candidates: NDArray[np.float64]) -> tuple[NDArray[np.bool_], list[str]]:
+        observed = np.stack([c.observation.T_base_cam[:3, 3] for c in self.captures])
+        feasible = np.zeros(len(candidates), dtype=bool)
+        reasons: list[str] = []
+        for i, T in enumerate(candidates):
+            if np.min(np.linalg.norm(observed - T[:3, 3], axis=1)) < self.cfg.revisit_distance_m:
+                reasons.append("already observed from here")
+                continue
+            check = self.robot.check_camera_pose(T)
+            feasible[i] = check.ok
+            reasons.append("ok" if check.ok else f"{check.status.value}: {check.reason}")
+        return feasible, reasons
+
+    # --- reconstruction, scale and the object cloud ---------------------------------------------
+    def _reconstruct(self, best_view: int | None = None) -> _Fused:
+        """Reconstruct every capture, best view first, and build the base-frame clouds."""
+        n = len(self.captures)
+        anchor = 0 if best_view is None else best_view
+        order = [anchor] + [i for i in range(n) if i != anchor]
+        obs = [self.captures[i].observation for i in order]
+        truth = tuple(o.truth for o in obs) if all(o.truth is not None for o in obs) else None
+        hints = ReconstructionHints(
+            K=np.stack([o.K for o in obs]),
+            T_base_cam=np.stack([o.T_base_cam for o in obs]),
+            truth=truth,  # type: ignore[arg-type]
+        )
+        images = [o.rgb for o in obs]
+        with self.timed("reconstruction"):
+            emulate = getattr(self.system.reconstructor, "emulate", None)
+            if callable(emulate):  # the emulator also reports the true scale (sim-only truth)
+                emulated = emulate(images, hints)
+                recon = emulated.reconstruction
+                self.scale_true = float(emulated.scale_m_per_unit)
+            else:
+                recon = self.system.reconstructor.reconstruct(images, hints)
+            recon = recon.validate()
+        T_base_cams = np.stack([o.T_base_cam for o in obs])
+        masks_grid = [
+            _to_grid(
+                self.captures[i].mask.mask if self.captures[i].mask is not None else None, recon
+            )
+            for i in order
+        ]
+        with self.timed("scale"):
+            scale, source = self._scale(recon, T_base_cams, masks_grid)
+        if len(order) > 1:
+            errs = pose_errors(
+                T_base_cams, predict_base_cam(T_base_cams[0], recon.T_cam_model, scale)
+            )
+            self.pose_errors = {
+                "rot_deg_median": float(errs.median_rot_deg),
+                "trans_m_median": float(errs.median_trans_m),
+            }
+        with self.timed("object_cloud"):
+            return self._clouds(recon, images, masks_grid, T_base_cams[0], scale, source, order)
+
+    def _scale(
+        self,
+        recon: Reconstruction,
+        T_base_cams: NDArray[np.float64],
+        masks_grid: list[NDArray[np.bool_] | None],
+    ) -> tuple[float, str]:
+        cfg = self.cfg
+        if recon.is_metric:
+            return 1.0, "metric"
+        source = cfg.scale
+        if source == "auto":
+            source = "motion" if len(T_base_cams) > 1 else "table_plane"
+        if source == "fixed":
+            return 1.0, "fixed"
+        if source == "motion":
+            if len(T_base_cams) < 2:
+                return self._table_plane_scale(recon, T_base_cams[0], masks_grid[0]), "table_plane"
+            try:
+                fit = fit_scale(T_base_cams, recon.T_cam_model)
+            except DegenerateMotionError as exc:
+                raise EpisodeFailure(
+                    EpisodeStatus.SCALE_FAILED, f"metric alignment: {exc}"
+                ) from exc
+            return float(fit.scale), "motion"
+        return self._table_plane_scale(recon, T_base_cams[0], masks_grid[0]), "table_plane"
+
+    def _table_plane_scale(
+        self,
+        recon: Reconstruction,
+        T_base_cam0: NDArray[np.float64],
+        mask0: NDArray[np.bool_] | None,
+    ) -> float:
+        """lambda = (camera height above the known table) / (camera-to-plane distance in the model).
+
+        The model frame is the reference camera's frame up to scale, so the table normal in it is
+        the base +z rotated into that camera; the plane fit is restricted to non-target pixels.
+        """
+        table_z = self.cfg.table_height_base
+        if table_z is None:
+            raise EpisodeFailure(
+                EpisodeStatus.SCALE_FAILED,
+                "single-view metric scale needs table_height_base (or use scale='fixed')",
+            )
+        height = float(T_base_cam0[2, 3] - table_z)
+        if height <= 0.02:
+            raise EpisodeFailure(EpisodeStatus.SCALE_FAILED, "the camera is not above the table")
+        pts = recon.points_model[0].reshape(-1, 3).astype(np.float64)
+        conf = recon.confidence[0].reshape(-1)
+        keep = np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0)
+        if mask0 is not None:
+            keep &= ~mask0.reshape(-1)
+        keep &= conf >= np.quantile(conf, self.cfg.confidence_quantile)
+        pts = pts[keep]
+        if len(pts) < 100:
+            raise EpisodeFailure(
+                EpisodeStatus.SCALE_FAILED, "too few points to find the table plane"
+            )
+        up_model = T_base_cam0[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        typical = float(np.median(pts[:, 2]))
+        plane = fit_plane_ransac(
+            pts,
+            distance=0.01 * typical,
+            rng=self.rng,
+            iterations=300,
+            up=up_model,
+            max_tilt_deg=20.0,
+        )
+        if plane is None or plane.inlier_fraction < 0.15:
+            raise EpisodeFailure(
+                EpisodeStatus.SCALE_FAILED, "no table plane found in the initial view for the scale"
+            )
+        distance_model = abs(float(plane.offset))
+        if distance_model <= 1e-9:
+            raise EpisodeFailure(
+                EpisodeStatus.SCALE_FAILED, "degenerate table plane (through the camera)"
+            )
+        return height / distance_model
+
+    def _clouds(
+        self,
+        recon: Reconstruction,
+        images: Sequence[NDArray[np.uint8]],
+        masks_grid: list[NDArray[np.bool_] | None],
+        T_base_ref: NDArray[np.float64],
+        scale: float,
+        source: str,
+        order: list[int],
+    ) -> _Fused:
+        cfg = self.cfg
+        points_all, colors_all, target_all = [], [], []
+        ref_mask = masks_grid[0]
+        for s in range(recon.num_views):
+            pts = recon.points_model[s].reshape(-1, 3).astype(np.float64) * scale
+            conf = recon.confidence[s].reshape(-1)
+            valid = np.isfinite(pts).all(axis=1) & (recon.depth[s].reshape(-1) > 0)
+            valid &= conf >= np.quantile(conf, cfg.confidence_quantile)
+            rgb = _to_grid_image(images[s], recon)
+            mask = masks_grid[s]
+            is_target = np.zeros(len(pts), bool) if mask is None else mask.reshape(-1).copy()
+            if s > 0 and ref_mask is not None and mask is not None:
+                # Best view wins near its mask boundary: another view's point that projects into the
+                # best view within that band takes the best view's label.
+                from graspview.pointcloud.masks import fuse_view_masks
+
+                _, keep_other = fuse_view_masks(
+                    ref_mask, mask, recon.points_model[s].astype(np.float64), recon.K[0]
+                )
+                is_target = keep_other.reshape(-1)
+            points_all.append(pts[valid])
+            colors_all.append(rgb.reshape(-1, 3)[valid])
+            target_all.append(is_target[valid])
+        points_ref = np.concatenate(points_all)
+        points_base = transform_points(T_base_ref, points_ref)
+        colors = np.concatenate(colors_all).astype(np.uint8)
+        masked = np.concatenate(target_all)
+        if masked.sum() < cfg.min_object_points:
+            raise EpisodeFailure(
+                EpisodeStatus.TARGET_NOT_FOUND,
+                f"only {int(masked.sum())} reconstructed points fall inside the target mask",
+            )
+        candidates_idx = np.flatnonzero(masked)
+        extraction = extract_object(points_base[candidates_idx], cfg.extraction)
+        if len(extraction.indices) < cfg.min_object_points:
+            raise EpisodeFailure(
+                EpisodeStatus.NO_GRASP,
+                f"object extraction kept {len(extraction.indices)} of {len(candidates_idx)} target "
+                "points (too few to plan a grasp)",
+            )
+        target = np.zeros(len(points_base), bool)
+        target[candidates_idx[extraction.indices]] = True
+        obj = points_base[target]
+        return _Fused(
+            points_base=points_base,
+            colors=colors,
+            target=target,
+            object_points_base=obj,
+            center_base=obj.mean(axis=0),
+            scale=scale,
+            scale_source=source,
+            reconstruction=recon,
+            order=order,
+        )
+
+    # --- grasping --------------------------------------------------------------------------------
+    def _choose_grasp_view(self) -> int:
+        """S': re-score the traversed views on the final cloud, visibility first."""
+        fused = self.fused
+        assert fused is not None
+        if len(self.captures) == 1:
+            return 0
+        poses = np.stack([c.observation.T_base_cam for c in self.captures])
+        context = self._scoring_context(fused)
+        with self.timed("regrasp_score"):
+            choice = select_next_best_view(
+                self.system.scorer,
+                poses,
+                context,
+                weights=self.cfg.regrasp_weights,
+                feasible=np.ones(len(poses), bool),
+                radius=self.cfg.render_radius,
+            )
+        self.regrasp_scores = {i: float(s) for i, s in enumerate(choice.combined)}
+        return int(choice.index)
+
+    def _grasp(self) -> tuple[EpisodeStatus, str]:
+        fused = self.fused
+        assert fused is not None
+        view = self._choose_grasp_view()
+        self.grasp_view = view
+        T_base_cam = self.captures[view].observation.T_base_cam
+        if not np.allclose(self.robot.T_base_cam(), T_base_cam, atol=1e-3):
+            self.say(f"moving back to the grasp view {view}")
+            with self.timed("move"):
+                motion = self.robot.move_camera_to(T_base_cam)
+            if not motion.ok:
+                self.say(f"could not return to the grasp view: {motion.reason}; grasping from here")
+                T_base_cam = self.robot.T_base_cam()
+        return self._plan_and_execute(T_base_cam, fused.object_points_base, fused.points_base)
+
+    def _plan_and_execute(
+        self,
+        T_base_cam: NDArray[np.float64],
+        object_points_base: NDArray[np.float64],
+        scene_points_base: NDArray[np.float64],
+    ) -> tuple[EpisodeStatus, str]:
+        from graspview.grasping.execute import ExecutionConfig, execute_grasps
+        from graspview.grasping.postprocess import postprocess
+
+        T_cam_base = inv_pose(T_base_cam)
+        self.say(f"planning grasps on {len(object_points_base)} object points")
+        with self.timed("plan"):
+            grasps = self.system.planner.plan(
+                transform_points(T_cam_base, object_points_base),
+                transform_points(T_cam_base, scene_points_base),
+                rng=self.rng,
+            )
+        if len(grasps) == 0:
+            return EpisodeStatus.NO_GRASP, f"the planner found no grasp: {grasps.reason}"
+        with self.timed("postprocess"):
+            ranked = postprocess(grasps, T_base_cam, self.robot.T_base_tcp())
+        if len(ranked) == 0:
+            return EpisodeStatus.NO_GRASP, f"no grasp survived post-processing: {ranked.reason}"
+        self.say(f"executing up to {self.cfg.max_grasp_attempts} of {len(ranked)} ranked grasps")
+        exec_cfg = ExecutionConfig(
+            pregrasp_offset=self.cfg.pregrasp_offset_m, max_attempts=self.cfg.max_grasp_attempts
+        )
+        with self.timed("execute"):
+            outcome = execute_grasps(self.robot, ranked, scene_points_base, exec_cfg)
+        offset = len(self.attempts)
+        for a in outcome.attempts:
+            record = AttemptRecord(
+                rank=offset + a.rank,
+                score=float(ranked.scores[a.rank]),
+                width_m=float(ranked.widths[a.rank]),
+                T_base_tcp=np.asarray(ranked.T_base_tcp[a.rank]).tolist(),
+                status=a.reason.value,
+                reason=a.detail,
+            )
+            self.attempts.append(record)
+        if outcome.success:
+            rank = outcome.grasp_rank
+            assert rank is not None
+            self.chosen = next(r for r in self.attempts[offset:] if r.status == "success")
+            self.grasp_T_base_tcp = np.asarray(ranked.T_base_tcp[rank])
+            return EpisodeStatus.SUCCESS, f"grasped and lifted the target with grasp rank {rank}"
+        if self.attempts[offset:]:
+            top = self.attempts[offset]
+            self.grasp_T_base_tcp = np.asarray(top.T_base_tcp)
+            self.chosen = top
+        moved = any(a.moved for a in outcome.attempts)
+        status = EpisodeStatus.GRASP_FAILED if moved else EpisodeStatus.NO_FEASIBLE_GRASP
+        return status, f"{outcome.reason} ({_attempt_summary(outcome.attempts)})"
+
+    # --- RGB-D baseline --------------------------------------------------------------------------
+    def _run_rgbd(self) -> tuple[EpisodeStatus, str]:
+        from graspview.pointcloud.unproject import depth_to_points
+
+        cfg = self.cfg
+        self.say("capturing the RGB-D view")
+        cap = self._capture("initial")
+        obs = cap.observation
+        if obs.depth is None:
+            raise EpisodeFailure(
+                EpisodeStatus.INVALID_INPUT,
+                "mode 'rgbd' needs a robot with a depth sensor (observation.depth is None)",
+            )
+        mask = self._segment(cap, required=True)
+        assert mask is not None
+        depth = np.asarray(obs.depth, dtype=np.float64)
+        valid = np.isfinite(depth) & (depth > 0)
+        on_target = mask.mask & valid
+        if on_target.sum() < cfg.min_object_points:
+            frac = float(on_target.sum()) / max(1, mask.area)
+            raise EpisodeFailure(
+                EpisodeStatus.NO_VALID_DEPTH,
+                f"the depth sensor returned valid depth on {frac:.0%} of the target mask "
+                f"({int(on_target.sum())} px; too close, transparent or out of range)",
+            )
+        with self.timed("object_cloud"):
+            points_cam = depth_to_points(depth, obs.K, valid)
+            colors = obs.rgb[valid]
+            target_px = mask.mask[valid]
+            points_base = transform_points(obs.T_base_cam, points_cam)
+            idx = np.flatnonzero(target_px)
+            extraction = extract_object(points_base[idx], cfg.extraction)
+        if len(extraction.indices) < cfg.min_object_points:
+            raise EpisodeFailure(
+                EpisodeStatus.NO_VALID_DEPTH,
+                f"object extraction kept {len(extraction.indices)} depth points of the target",
+            )
+        target = np.zeros(len(points_base), bool)
+        target[idx[extraction.indices]] = True
+        obj = points_base[target]
+        self.fused = _Fused(
+            points_base, colors, target, obj, obj.mean(axis=0), 1.0, "metric", None, [0]
+        )
+        self.grasp_view = 0
+        return self._plan_and_execute(obs.T_base_cam, obj, points_base)
+
+
+def _to_grid(mask: NDArray[np.bool_] | None, recon: Reconstruction) -> NDArray[np.bool_] | None:
+    if mask is None:
+        return None
+    return _sample_to_grid(mask, recon).astype(bool)
+
+
+def _to_grid_image(image: NDArray[np.uint8], recon: Reconstruction) -> NDArray[np.uint8]:
+    return _sample_to_grid(image, recon)
+
+
+def _sample_to_grid(image: NDArray[Any], recon: Reconstruction) -> NDArray[Any]:
+    """Nearest-neighbour sample of an input-resolution image at each model-grid pixel centre."""
+    H, W = recon.grid_hw
+    h, w = image.shape[:2]
+    if recon.input_to_grid is None:
+        sx, sy = W / w, H / h
+        A = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+    else:
+        A = np.asarray(recon.input_to_grid, dtype=np.float64)
+    A_inv = np.linalg.inv(A)
+    cols, rows = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    u = A_inv[0, 0] * cols + A_inv[0, 1] * rows + A_inv[0, 2]
+    v = A_inv[1, 0] * cols + A_inv[1, 1] * rows + A_inv[1, 2]
+    ui = np.clip(np.rint(u).astype(np.int64), 0, w - 1)
+    vi = np.clip(np.rint(v).astype(np.int64), 0, h - 1)
+    return image[vi, ui]
+
+
+def _reason_summary(reasons: Sequence[str]) -> str:
+    from collections import Counter
+
+    counts = Counter(r.split(":")[0] for r in reasons)
+    return ", ".join(f"{k}: {v}" for k, v in counts.most_common())
+
+
+def _attempt_summary(attempts: Sequence[Any]) -> str:
+    from collections import Counter
+
+    counts = Counter(a.reason.value for a in attempts)
+    return ", ".join(f"{k} x{v}" for k, v in counts.most_common()) or "no attempt"
