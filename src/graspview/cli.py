@@ -48,7 +48,7 @@ def perf(
     if as_json:
         _emit_json(results)
     else:
-        typer.echo(format_perf_table(results))
+        typer.echo(format_perf_table(results, quick=quick))
 
 
 @app.command()

@@ -15,7 +15,7 @@ FloatArray = NDArray[np.float64]
 
 
 def check_intrinsics(K: ArrayLike, name: str = "K") -> FloatArray:
-    """Return ``K`` as a float64 3x3 after checking it is a finite pinhole matrix with fx, fy > 0."""
+    """Return ``K`` as float64 3x3 after checking it is a finite pinhole matrix, fx, fy > 0."""
     A = np.asarray(K, dtype=np.float64)
     if A.shape != (3, 3):
         raise ValueError(f"{name} must have shape (3, 3), got {A.shape}")
@@ -43,7 +43,7 @@ def intrinsics_from_fov(width: int, height: int, fovy_deg: float) -> FloatArray:
 
 
 def fov_deg(K: ArrayLike, width: int, height: int) -> tuple[float, float]:
-    """Horizontal and vertical field of view (degrees) of intrinsics ``K`` for a given image size."""
+    """Horizontal and vertical field of view (degrees) of ``K`` for a given image size."""
     A = check_intrinsics(K)
     fovx = 2.0 * math.degrees(math.atan(width / (2.0 * A[0, 0])))
     fovy = 2.0 * math.degrees(math.atan(height / (2.0 * A[1, 1])))
@@ -93,9 +93,7 @@ def scale_intrinsics(K: ArrayLike, src_hw: tuple[int, int], dst_hw: tuple[int, i
     return A
 
 
-def look_at(
-    position: ArrayLike, target: ArrayLike, up_ref: ArrayLike
-) -> FloatArray:
+def look_at(position: ArrayLike, target: ArrayLike, up_ref: ArrayLike) -> FloatArray:
     """OpenCV camera pose ``T_base_cam`` at ``position`` whose +z looks at ``target``.
 
     Roll follows the paper's stabilisation: ``x = up_ref x f / |.|``, ``y = f x x``, so the camera's
@@ -112,7 +110,7 @@ def look_at(
     f = d / dist
     x = np.cross(u, f)
     nx = np.linalg.norm(x)
-    if nx < 1e-9 * max(1.0, np.linalg.norm(u)):
+    if nx < 1e-9 * max(1.0, float(np.linalg.norm(u))):
         raise ValueError("look_at: up_ref is parallel to the viewing direction; roll is undefined")
     x = x / nx
     y = np.cross(f, x)

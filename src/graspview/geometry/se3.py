@@ -75,7 +75,9 @@ def transform_points(T_a_b: ArrayLike, points_b: ArrayLike) -> FloatArray:
     P = np.asarray(points_b, dtype=np.float64)
     if P.shape[-1] != 3:
         raise ValueError(f"points must have a last dimension of 3, got shape {P.shape}")
-    return P @ A[:3, :3].T + A[:3, 3]
+    # Column arithmetic: a multithreaded BLAS call for an (N,3)@(3,3) product was 4x slower here.
+    R, t = A[:3, :3], A[:3, 3]
+    return P[..., 0, None] * R[:, 0] + P[..., 1, None] * R[:, 1] + P[..., 2, None] * R[:, 2] + t
 
 
 def rotation_angle(R_a: ArrayLike, R_b: ArrayLike | None = None) -> NDArray[np.float64] | float:

@@ -1,0 +1,137 @@
+"""``graspview perf``: timings of the geometry core on synthetic tabletop clouds (medians).
+
+Keys (later issues add keys, never rename): ``render_100k_ms``, ``render_1m_ms``,
+``render_speedup_vs_numpy``, ``candidates_25x100k_ms``, ``extract_200k_ms``, ``extract_20k_ms``.
+Every timed function runs once before timing, so numba compilation (or cache loading) is excluded.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+__all__ = ["PERF_TARGETS", "format_perf_table", "perf_command", "run_perf"]
+
+#: Issue-2 figures: key -> (bound, "max" means the value must not exceed it). None: no bound.
+PERF_TARGETS: dict[str, tuple[float, str] | None] = {
+    "render_100k_ms": (6.0, "max"),
+    "render_1m_ms": (30.0, "max"),
+    "render_speedup_vs_numpy": None,
+    "candidates_25x100k_ms": (150.0, "max"),
+    "extract_200k_ms": (1000.0, "max"),
+    "extract_20k_ms": (100.0, "max"),
+}
+
+_HW = (480, 640)
+
+
+def _median_ms(fn: Callable[[], object], repeats: int) -> float:
+    fn()  # warm-up: numba compile / cache load, first-touch allocations
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1e3 * float(np.median(times))
+
+
+def run_perf(*, quick: bool = False, repeats: int = 7) -> dict[str, float]:
+    """Median timings (ms) of the geometry core; ``quick`` shrinks every size for a smoke test.
+
+    Clouds come from ``pointcloud.synthetic.tabletop_scene`` (seeded): a table with objects,
+    outliers and a background wall, viewed by a camera 0.45 m above and 0.4 m behind the table
+    centre looking at it; the renders are 640x480.
+    """
+    from graspview.active import (
+        conical_candidates,
+        render_points,
+        render_points_numpy,
+        render_view,
+    )
+    from graspview.geometry import intrinsics_from_fov, inv_pose, look_at, transform_points
+    from graspview.pointcloud import extract_object
+    from graspview.pointcloud.synthetic import tabletop_scene
+
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    reps = min(repeats, 2) if quick else repeats
+    n_small, n_large = (5_000, 20_000) if quick else (100_000, 1_000_000)
+    n_ex_large, n_ex_small = (20_000, 5_000) if quick else (200_000, 20_000)
+
+    rng = np.random.default_rng(0)
+    K = intrinsics_from_fov(_HW[1], _HW[0], 60.0)
+    T_base_cam = look_at([0.1, 0.0, 0.45], [0.5, 0.0, 0.0], [0.0, 0.0, -1.0])
+    T_cam_base = inv_pose(T_base_cam)
+    scene_large = tabletop_scene(rng, n_large)
+    scene_small = tabletop_scene(rng, n_small)
+    pts_small = transform_points(T_cam_base, scene_small.points_base)
+    pts_large = transform_points(T_cam_base, scene_large.points_base)
+
+    results: dict[str, float] = {}
+    results["render_100k_ms"] = _median_ms(
+        lambda: render_points(pts_small, scene_small.colors, K, _HW), reps
+    )
+    results["render_1m_ms"] = _median_ms(
+        lambda: render_points(pts_large, scene_large.colors, K, _HW), reps
+    )
+    numpy_ms = _median_ms(lambda: render_points_numpy(pts_small, scene_small.colors, K, _HW), reps)
+    results["render_speedup_vs_numpy"] = numpy_ms / results["render_100k_ms"]
+
+    center = np.array([0.5, 0.0, 0.0])
+
+    def candidate_renders() -> None:
+        # 1 + 3*8 = 25 candidates, each rendered from the base-frame cloud.
+        poses = conical_candidates(T_base_cam, center, math.radians(30.0), 3, 8)
+        for T in poses:
+            render_view(scene_small.points_base, scene_small.colors, T, K, _HW)
+
+    results["candidates_25x100k_ms"] = _median_ms(candidate_renders, reps)
+
+    ex_large = tabletop_scene(rng, n_ex_large).points_base
+    ex_small = tabletop_scene(rng, n_ex_small).points_base
+    results["extract_200k_ms"] = _median_ms(lambda: extract_object(ex_large), reps)
+    results["extract_20k_ms"] = _median_ms(lambda: extract_object(ex_small), reps)
+    return results
+
+
+def format_perf_table(results: dict[str, float], *, quick: bool = False) -> str:
+    """Plain-text table: key, value, target and whether the value meets it.
+
+    With ``quick`` (the values came from ``run_perf(quick=True)``) no status is judged: the sizes
+    are not the issue's sizes.
+    """
+    rows = [("figure", "median", "target", "status")]
+    for key, value in results.items():
+        target = PERF_TARGETS.get(key)
+        unit = "x" if key.endswith("speedup_vs_numpy") else ""
+        shown = f"{value:.2f}{unit}"
+        if target is None or quick:
+            rows.append((key, shown, "-" if target is None else f"<= {target[0]:g}", "-"))
+        else:
+            bound, kind = target
+            ok = value <= bound if kind == "max" else value >= bound
+            rows.append(
+                (
+                    key,
+                    shown,
+                    f"<= {bound:g}" if kind == "max" else f">= {bound:g}",
+                    "ok" if ok else "MISSED",
+                )
+            )
+    widths = [max(len(r[i]) for r in rows) for i in range(4)]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    if quick:
+        lines.append("quick mode: small sizes (smoke run); the targets apply to the full run only")
+    return "\n".join(lines)
+
+
+def perf_command(*, as_json: bool = False, quick: bool = False, repeats: int = 7) -> int:
+    """CLI body of ``graspview perf``: print the table (or JSON) and return the exit code 0."""
+    results = run_perf(quick=quick, repeats=repeats)
+    print(json.dumps(results, indent=2) if as_json else format_perf_table(results, quick=quick))
+    return 0

@@ -1,0 +1,207 @@
+"""The paper's object-extraction chain: clip -> voxel -> outliers -> table plane -> DBSCAN.
+
+The expensive steps (neighbour queries, RANSAC, DBSCAN) run on voxel centroids, each weighted by
+the input points it stands for; the result maps back to the full-density input points, so
+"removed" counts are in input points and the kept object keeps its resolution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from graspview.geometry.se3 import check_pose
+from graspview.pointcloud.cluster import dbscan_labels, largest_cluster_mask
+from graspview.pointcloud.filters import (
+    check_points,
+    neighbor_distances,
+    radius_outlier_mask,
+    statistical_outlier_mask,
+    voxel_downsample,
+    workspace_mask,
+)
+from graspview.pointcloud.plane import PlaneFit, fit_plane_ransac
+
+__all__ = ["ExtractionConfig", "ExtractionResult", "StepCount", "extract_object"]
+
+
+@dataclass(frozen=True)
+class ExtractionConfig:
+    """Parameters of ``extract_object`` (metres; workspace and ``up`` in the base frame).
+
+    A step is skipped when its switch is off (``voxel_size=None``, ``workspace_radius=None`` and no
+    box, ``statistical_k=0``, ``radius_min_neighbors=0``, ``remove_plane=False``,
+    ``dbscan_eps=None``).
+    """
+
+    workspace_center_base: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    workspace_radius: float | None = 1.0
+    workspace_lower_base: tuple[float, float, float] | None = None
+    workspace_upper_base: tuple[float, float, float] | None = None
+    voxel_size: float | None = 0.004
+    statistical_k: int = 10
+    statistical_std_ratio: float = 3.0
+    radius: float = 0.012
+    radius_min_neighbors: int = 4
+    remove_plane: bool = True
+    plane_distance: float = 0.004
+    plane_iterations: int = 500
+    plane_min_inlier_fraction: float = 0.1
+    plane_max_tilt_deg: float = 25.0
+    up_base: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    dbscan_eps: float | None = 0.012
+    dbscan_min_points: int = 6
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class StepCount:
+    """Input points a step removed, and the working points (voxel centroids) left after it."""
+
+    name: str
+    removed: int
+    remaining_working: int
+
+
+@dataclass(frozen=True)
+class ExtractionResult:
+    """``indices`` (K,) of the kept input points and ``points`` (K, 3) themselves (input frame).
+
+    ``steps`` lists every step that ran, in order; ``plane`` is the removed table plane in the
+    input frame (``None`` when none was removed); its ``inliers``/``signed_distance`` refer to the
+    working points (voxel centroids) that entered the plane step.
+    """
+
+    points: NDArray[np.float64]
+    indices: NDArray[np.int64]
+    steps: tuple[StepCount, ...]
+    plane: PlaneFit | None
+    n_input: int
+
+    def removed(self, name: str) -> int:
+        """Input points removed by step ``name`` (0 if the step did not run)."""
+        return sum(s.removed for s in self.steps if s.name == name)
+
+
+def _transform_columns(T: NDArray[np.float64], P: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``transform_points`` without BLAS: multithreaded OpenBLAS took 49 ms for a (200k, 3) @ (3, 3)
+    product on this shared 2-core machine against 4 ms single-threaded; column arithmetic is
+    predictable at a few ms."""
+    out = np.empty_like(P)
+    with np.errstate(invalid="ignore", over="ignore"):
+        for row in range(3):
+            out[:, row] = (
+                P[:, 0] * T[row, 0] + P[:, 1] * T[row, 1] + P[:, 2] * T[row, 2] + T[row, 3]
+            )
+    return out
+
+
+def extract_object(
+    points: ArrayLike,
+    config: ExtractionConfig | None = None,
+    *,
+    T_base_points: ArrayLike | None = None,
+) -> ExtractionResult:
+    """Extract the largest object cluster from ``points`` (N, 3) metres.
+
+    ``T_base_points`` maps the points' frame to the base frame (identity when omitted) for the
+    workspace clip and the table's ``up`` direction; the returned points stay in the input frame.
+    An empty result (no cluster) is a valid outcome, not an error.
+    """
+    cfg = config or ExtractionConfig()
+    P = check_points(points)
+    n = P.shape[0]
+    T = np.eye(4) if T_base_points is None else check_pose(T_base_points, "T_base_points")
+    steps: list[StepCount] = []
+
+    # 1. Workspace clip (also drops non-finite points).
+    P_base = P if T_base_points is None else _transform_columns(T, P)
+    keep_in = workspace_mask(
+        P_base,
+        center=cfg.workspace_center_base,
+        radius=cfg.workspace_radius,
+        lower=cfg.workspace_lower_base,
+        upper=cfg.workspace_upper_base,
+    )
+    input_idx = np.flatnonzero(keep_in)
+    steps.append(StepCount("workspace", n - input_idx.size, input_idx.size))
+
+    # 2. Voxel down-sampling: the working set becomes weighted centroids.
+    if cfg.voxel_size is not None and input_idx.size:
+        grid = voxel_downsample(P[input_idx], cfg.voxel_size)
+        work, weight, member = grid.points, grid.counts, grid.inverse
+    else:
+        work = P[input_idx]
+        weight = np.ones(input_idx.size, np.int64)
+        member = np.arange(input_idx.size, dtype=np.int64)
+    steps.append(StepCount("voxel", 0, work.shape[0]))
+    alive = np.ones(work.shape[0], dtype=bool)
+
+    def apply(name: str, keep: NDArray[np.bool_]) -> None:
+        """Record a step; ``keep`` covers the alive working points, or all of them."""
+        ids = np.flatnonzero(alive)
+        if keep.shape[0] == alive.shape[0]:
+            dropped = ids[~keep[ids]]
+        else:
+            dropped = ids[~keep]
+        alive[dropped] = False
+        steps.append(StepCount(name, int(weight[dropped].sum()), int(alive.sum())))
+
+    # 3-4. Outliers. One k-NN query serves both tests (the radius test is exact from it when
+    # radius_min_neighbors <= statistical_k); both judge the cloud as it was before step 3.
+    k_query = max(cfg.statistical_k, cfg.radius_min_neighbors)
+    if k_query > 0 and alive.any():
+        # The grid search radius only affects speed (rows beyond it fall back to cKDTree).
+        knn = neighbor_distances(work, k_query, search_radius=cfg.radius)
+        if cfg.statistical_k > 0:
+            apply(
+                "statistical",
+                statistical_outlier_mask(
+                    work,
+                    k=cfg.statistical_k,
+                    std_ratio=cfg.statistical_std_ratio,
+                    knn_distances=knn,
+                ),
+            )
+        if cfg.radius_min_neighbors > 0:
+            apply(
+                "radius",
+                radius_outlier_mask(
+                    work,
+                    radius=cfg.radius,
+                    min_neighbors=cfg.radius_min_neighbors,
+                    knn_distances=knn,
+                ),
+            )
+
+    # 5. Table plane: remove its inliers and everything below it.
+    plane = None
+    if cfg.remove_plane and alive.sum() >= 3:
+        up = T[:3, :3].T @ np.asarray(cfg.up_base, dtype=np.float64)
+        fit = fit_plane_ransac(
+            work[alive],
+            distance=cfg.plane_distance,
+            iterations=cfg.plane_iterations,
+            rng=np.random.default_rng(cfg.seed),
+            up=up,
+            max_tilt_deg=cfg.plane_max_tilt_deg,
+        )
+        if fit is not None:
+            w = weight[alive]
+            inlier_weight = float(w[fit.inliers].sum()) / max(1.0, float(w.sum()))
+            if inlier_weight >= cfg.plane_min_inlier_fraction:
+                apply("plane", fit.signed_distance >= cfg.plane_distance)
+                plane = fit
+
+    # 6. DBSCAN, keep the cluster standing for the most input points.
+    if cfg.dbscan_eps is not None and alive.any():
+        ids = np.flatnonzero(alive)
+        labels = dbscan_labels(work[ids], eps=cfg.dbscan_eps, min_points=cfg.dbscan_min_points)
+        apply("dbscan", largest_cluster_mask(labels, weights=weight[ids]))
+
+    kept = input_idx[alive[member]]
+    return ExtractionResult(
+        points=P[kept], indices=kept, steps=tuple(steps), plane=plane, n_input=n
+    )

@@ -1,0 +1,39 @@
+"""`graspview perf` smoke test in quick mode: the keys exist and the values are finite (no timing
+assertions: this machine is shared)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+from graspview.perf import PERF_TARGETS, format_perf_table, perf_command, run_perf
+
+KEYS = {
+    "render_100k_ms",
+    "render_1m_ms",
+    "render_speedup_vs_numpy",
+    "candidates_25x100k_ms",
+    "extract_200k_ms",
+    "extract_20k_ms",
+}
+
+
+def test_quick_perf_keys_and_finite_values(capsys):
+    results = run_perf(quick=True, repeats=1)
+    assert set(results) == KEYS == set(PERF_TARGETS)
+    assert all(math.isfinite(v) and v > 0 for v in results.values())
+    table = format_perf_table(results)
+    for key in KEYS:
+        assert key in table
+    assert perf_command(as_json=True, quick=True, repeats=1) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert set(printed) == KEYS
+
+
+def test_table_judges_targets_only_for_full_runs():
+    values = dict.fromkeys(KEYS, 1.0)
+    values["candidates_25x100k_ms"] = 160.0
+    full = format_perf_table(values)
+    assert "MISSED" in full and full.count(" ok") == 4
+    quick = format_perf_table(values, quick=True)
+    assert "MISSED" not in quick and "quick mode" in quick
