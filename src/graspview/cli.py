@@ -161,24 +161,24 @@ def bench_physics(
 
 @bench_app.command("planner")
 def bench_planner(
-    trials: Annotated[int, typer.Option(help="Placements per object.")] = 10,
-    clutter_trials: Annotated[int, typer.Option(help="Cluttered scenes.")] = 20,
+    planner: Annotated[str, typer.Option(help="Grasp planner backend.")] = "antipodal",
+    trials: Annotated[int, typer.Option(help="Isolated placements per object.")] = 10,
+    clutter_trials: Annotated[int, typer.Option(help="Cluttered scenes per object.")] = 10,
     seed: Annotated[int, typer.Option(help="Base seed.")] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON only.")] = False,
 ) -> None:
     """Grasp planner + physical execution from one true-depth view: isolated and cluttered."""
-    from graspview.grasping.bench import planner_bench
+    from graspview.grasping.bench import planner_bench_command
 
-    result = planner_bench(trials=trials, clutter_trials=clutter_trials, seed=seed)
-    if as_json:
-        _emit_json(result)
-    else:
-        typer.echo(
-            f"isolated success {result['success_rate']:.2f}, clutter success "
-            f"{result['clutter_success_rate']:.2f}, plan median {result['plan_ms_median']:.1f} ms"
+    raise typer.Exit(
+        planner_bench_command(
+            planner=planner,
+            placements=trials,
+            clutter_scenes=clutter_trials,
+            seed=seed,
+            as_json=as_json,
         )
-        for name, rate in sorted(result["per_object"].items()):
-            typer.echo(f"  {name:<20} {rate:.2f}")
+    )
 
 
 @bench_app.command("perception-quality")

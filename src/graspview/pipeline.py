@@ -50,6 +50,7 @@ from graspview.episode import (
 )
 from graspview.errors import GraspViewError
 from graspview.geometry.se3 import inv_pose, transform_points
+from graspview.grasping.collision import points_in_gripper
 from graspview.perception.base import (
     EmptyMaskError,
     InvalidImageError,
@@ -99,7 +100,10 @@ class PipelineConfig:
     )
     early_stop_min_gain: float = 0.02  # stop when no candidate beats the current view by this
     revisit_distance_m: float = 0.03  # candidates this close to a captured view add nothing
-    confidence_quantile: float = 0.1  # drop the least confident fraction of each view's points
+    # Drop the least confident half of each view's points: flying pixels at depth edges otherwise
+    # wall the target in and every grasp "collides". VGGT's own demo filters by a confidence
+    # percentile in the same way.
+    confidence_quantile: float = 0.5
     min_object_points: int = 30
     extraction: ExtractionConfig = field(default_factory=ExtractionConfig)
     max_grasp_attempts: int = 5
@@ -140,6 +144,8 @@ class _Capture:
     observation: Observation
     role: str
     mask: Mask | None = None
+    true_visible_fraction: float | None = None  # sim truth, measured when the view was captured
+    T_cam_tcp: NDArray[np.float64] | None = None  # where the camera saw its own gripper
 
 
 @dataclass
@@ -263,7 +269,7 @@ class _Episode:
                     index=i,
                     role=cap.role,
                     T_base_cam=T.tolist(),
-                    true_visible_fraction=self._true_visible(T),
+                    true_visible_fraction=cap.true_visible_fraction,
                     mask_area_px=None if cap.mask is None else cap.mask.area,
                     regrasp_score=self.regrasp_scores.get(i),
                 )
@@ -351,7 +357,13 @@ class _Episode:
             observe = getattr(backend, "observe", None)
             if callable(observe):  # simulator stand-ins read the truth of each capture
                 observe(obs)
-        cap = _Capture(obs, role)
+        # Measured now: the scene changes later (the grasp moves the target).
+        cap = _Capture(
+            obs,
+            role,
+            true_visible_fraction=self._true_visible(obs.T_base_cam),
+            T_cam_tcp=inv_pose(obs.T_base_cam) @ self.robot.T_base_tcp(),
+        )
         self.captures.append(cap)
         return cap
 
@@ -679,6 +691,13 @@ class _Episode:
             conf = recon.confidence[s].reshape(-1)
             valid = np.isfinite(pts).all(axis=1) & (recon.depth[s].reshape(-1) > 0)
             valid &= conf >= np.quantile(conf, cfg.confidence_quantile)
+            # The wrist camera sees its own fingers: drop those points (in view s's own camera
+            # frame, as the model placed them) or they linger as obstacles after the arm moves.
+            T_cam_tcp = self.captures[order[s]].T_cam_tcp
+            if T_cam_tcp is not None:
+                T_cam_ref = recon.T_cam_model[s] @ inv_pose(recon.T_cam_model[0])
+                T_cam_ref[:3, 3] *= scale
+                valid &= ~points_in_gripper(transform_points(T_cam_ref, pts), T_cam_tcp)
             rgb = _to_grid_image(images[s], recon)
             mask = masks_grid[s]
             is_target = np.zeros(len(pts), bool) if mask is None else mask.reshape(-1).copy()
@@ -772,12 +791,17 @@ class _Episode:
         from graspview.grasping.postprocess import postprocess
 
         T_cam_base = inv_pose(T_base_cam)
+        # Base -z in the camera: the planner completes the unseen side down to the support and
+        # prefers approaches from above.
+        gravity_cam = T_cam_base[:3, :3] @ np.array([0.0, 0.0, -1.0])
         self.say(f"planning grasps on {len(object_points_base)} object points")
         with self.timed("plan"):
             grasps = self.system.planner.plan(
                 transform_points(T_cam_base, object_points_base),
                 transform_points(T_cam_base, scene_points_base),
                 rng=self.rng,
+                approach_hint_cam=gravity_cam,
+                gravity_cam=gravity_cam,
             )
         if len(grasps) == 0:
             return EpisodeStatus.NO_GRASP, f"the planner found no grasp: {grasps.reason}"
@@ -843,6 +867,10 @@ class _Episode:
             )
         with self.timed("object_cloud"):
             points_cam = depth_to_points(depth, obs.K, valid)
+            if cap.T_cam_tcp is not None:
+                own = points_in_gripper(points_cam, cap.T_cam_tcp)
+                valid[valid] = ~own
+                points_cam = points_cam[~own]
             colors = obs.rgb[valid]
             target_px = mask.mask[valid]
             points_base = transform_points(obs.T_base_cam, points_cam)
