@@ -1,6 +1,11 @@
-"""Typed errors shared across stages. Input checks raise these (or ``ValueError``), never ``assert``."""
+"""Typed errors shared across stages.
+
+Input checks raise these (or ``ValueError``) with a message saying what is wrong; never ``assert``.
+"""
 
 from __future__ import annotations
+
+from types import ModuleType
 
 
 class GraspViewError(Exception):
@@ -8,11 +13,19 @@ class GraspViewError(Exception):
 
 
 class MissingExtraError(GraspViewError, ImportError):
-    """An optional dependency is absent; the message names the extra (``pip install graspview[x]``)."""
+    """An optional dependency is absent; the message names the extra to install.
 
-    def __init__(self, feature: str, extra: str, package: str | None = None, hint: str = "") -> None:
+    ``pip install 'graspview[extra]'`` is the remedy given; ``hint`` adds what the extra cannot
+    provide (packages that are not on PyPI).
+    """
+
+    def __init__(
+        self, feature: str, extra: str, package: str | None = None, hint: str = ""
+    ) -> None:
         what = f" (needs the '{package}' package)" if package else ""
-        msg = f"{feature} is not available{what}: install it with `pip install 'graspview[{extra}]'`"
+        msg = (
+            f"{feature} is not available{what}: install it with `pip install 'graspview[{extra}]'`"
+        )
         if hint:
             msg += f". {hint}"
         super().__init__(msg)
@@ -21,7 +34,7 @@ class MissingExtraError(GraspViewError, ImportError):
         self.package = package
 
 
-def require(module: str, *, feature: str, extra: str, hint: str = ""):  # noqa: ANN201
+def require(module: str, *, feature: str, extra: str, hint: str = "") -> ModuleType:
     """Import ``module`` or raise :class:`MissingExtraError` naming the extra that provides it."""
     import importlib
 

@@ -1,6 +1,6 @@
 """A small registry of swappable backends, keyed by stage and name.
 
-Each stage (``geometry``, ``segmentation``, ``grounding``, ``scorer``, ``planner``, ...) has backends
+Each stage (``geometry``, ``segmentation``, ``grounding``, ``scorer``, ``planner``...) has backends
 registered by name with a *factory* given as a dotted path ``"module:callable"``. Nothing is
 imported until a backend is built, so listing backends (for CLI choices and ``graspview
 backends``) never pulls in torch or mujoco. ``available()`` checks only that the modules the backend

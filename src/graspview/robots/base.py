@@ -91,8 +91,8 @@ class Robot(Protocol):
     """A 7-DoF arm with a wrist RGB camera and a parallel gripper.
 
     Motions solve IK, respect joint limits, refuse poses that leave the workspace or collide, and
-    return a :class:`MotionResult` saying why instead of raising. ``check_*`` methods answer the same
-    question without moving.
+    return a :class:`MotionResult` saying why instead of raising. ``check_*`` methods answer the
+    same question without moving.
     """
 
     @property
