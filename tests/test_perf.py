@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import math
 
-from graspview.perf import PERF_TARGETS, format_perf_table, perf_command, run_perf
+from graspview.perf import PERF_TARGETS, format_perf_table, perf_command, run_perf, run_sim_perf
 
 KEYS = {
     "render_100k_ms",
@@ -16,16 +16,25 @@ KEYS = {
     "extract_200k_ms",
     "extract_20k_ms",
 }
+SIM_KEYS = {
+    "sim_rgb_fps",
+    "sim_depth_fps",
+    "sim_segmentation_fps",
+    "scene_generation_s",
+    "grasp_attempt_s",
+    "episode_mv_s",
+}
 
 
 def test_quick_perf_keys_and_finite_values(capsys):
     results = run_perf(quick=True, repeats=1)
-    assert set(results) == KEYS == set(PERF_TARGETS)
+    assert set(results) == KEYS
+    assert set(PERF_TARGETS) == KEYS | SIM_KEYS
     assert all(math.isfinite(v) and v > 0 for v in results.values())
     table = format_perf_table(results)
     for key in KEYS:
         assert key in table
-    assert perf_command(as_json=True, quick=True, repeats=1) == 0
+    assert perf_command(as_json=True, quick=True, repeats=1, sim=False) == 0
     printed = json.loads(capsys.readouterr().out)
     assert set(printed) == KEYS
 
@@ -37,3 +46,10 @@ def test_table_judges_targets_only_for_full_runs():
     assert "MISSED" in full and full.count(" ok") == 4
     quick = format_perf_table(values, quick=True)
     assert "MISSED" not in quick and "quick mode" in quick
+
+
+def test_quick_sim_perf_measures_the_simulator():
+    results = run_sim_perf(quick=True, repeats=1)
+    # The episode is timed in full runs only (it is the demo itself).
+    assert set(results) == SIM_KEYS - {"episode_mv_s"}
+    assert all(math.isfinite(v) and v > 0 for v in results.values())

@@ -40,15 +40,13 @@ def _emit_json(payload: object) -> None:
 def perf(
     as_json: Annotated[bool, typer.Option("--json", help="Print the medians as JSON.")] = False,
     quick: Annotated[bool, typer.Option(help="Small sizes: a smoke run, not the figures.")] = False,
+    sim: Annotated[bool, typer.Option(help="Also time the simulator and one demo episode.")] = True,
+    repeats: Annotated[int, typer.Option(help="Repeats per figure (medians).")] = 7,
 ) -> None:
-    """Time the geometry core (renderer, candidate renders, object extraction) on this machine."""
-    from graspview.perf import format_perf_table, run_perf
+    """Time the geometry core, the simulator and one episode on this machine (medians)."""
+    from graspview.perf import perf_command
 
-    results = run_perf(quick=quick)
-    if as_json:
-        _emit_json(results)
-    else:
-        typer.echo(format_perf_table(results, quick=quick))
+    raise typer.Exit(perf_command(as_json=as_json, quick=quick, repeats=repeats, sim=sim))
 
 
 @app.command()

@@ -24,6 +24,13 @@ PERF_TARGETS: dict[str, tuple[float, str] | None] = {
     "candidates_25x100k_ms": (150.0, "max"),
     "extract_200k_ms": (1000.0, "max"),
     "extract_20k_ms": (100.0, "max"),
+    # The simulated workcell (issue 3) and the main job (issue 6).
+    "sim_rgb_fps": (20.0, "min"),
+    "sim_depth_fps": (40.0, "min"),
+    "sim_segmentation_fps": (40.0, "min"),
+    "scene_generation_s": (3.0, "max"),
+    "grasp_attempt_s": (2.0, "max"),
+    "episode_mv_s": (60.0, "max"),
 }
 
 _HW = (480, 640)
@@ -98,6 +105,50 @@ def run_perf(*, quick: bool = False, repeats: int = 7) -> dict[str, float]:
     return results
 
 
+def run_sim_perf(*, quick: bool = False, repeats: int = 7) -> dict[str, float]:
+    """Simulator and episode figures: render rates at 640x480 from the demo's initial view, median
+    scene generation time over seeded hard-occlusion scenes, median wall time of one physical
+    scripted grasp attempt, and the wall time of one default ``graspview demo`` episode."""
+    from graspview.demo import DemoOptions, run_episode
+    from graspview.sim.objects import TARGETS
+    from graspview.sim.physics import bench_attempt
+    from graspview.sim.scene import make_scene
+
+    reps = min(repeats, 2) if quick else repeats
+    scene = make_scene("mango", "hard", 0.5, 0)
+    world, T = scene.world, scene.T_base_cam
+    results: dict[str, float] = {}
+    frames = 5 if quick else 30
+    for key, render in (
+        ("sim_rgb_fps", world.render_rgb),
+        ("sim_depth_fps", world.render_depth),
+        ("sim_segmentation_fps", world.render_segmentation),
+    ):
+        render(T)  # the first frame of each mode sets up buffers
+        results[key] = frames / (
+            1e-3 * _median_ms(lambda r=render: [r(T) for _ in range(frames)], 1)
+        )
+    seeds = range(2 if quick else 8)
+    scene_times = []
+    for seed in seeds:
+        t0 = time.perf_counter()
+        make_scene(TARGETS[seed % len(TARGETS)], "hard", 0.5, 100 + seed)
+        scene_times.append(time.perf_counter() - t0)
+    results["scene_generation_s"] = float(np.median(scene_times))
+    rng = np.random.default_rng(0)
+    attempt_times = []
+    for i in range(reps):
+        kind = TARGETS[i % len(TARGETS)]
+        # The attempt itself (pre-grasp, approach, close, lift, hold), not the world set-up.
+        attempt_times.append(bench_attempt(kind, rng, seed=i).wall_s)
+    results["grasp_attempt_s"] = float(np.median(attempt_times))
+    if not quick:
+        t0 = time.perf_counter()
+        run_episode(DemoOptions())
+        results["episode_mv_s"] = time.perf_counter() - t0
+    return results
+
+
 def format_perf_table(results: dict[str, float], *, quick: bool = False) -> str:
     """Plain-text table: key, value, target and whether the value meets it.
 
@@ -110,7 +161,10 @@ def format_perf_table(results: dict[str, float], *, quick: bool = False) -> str:
         unit = "x" if key.endswith("speedup_vs_numpy") else ""
         shown = f"{value:.2f}{unit}"
         if target is None or quick:
-            rows.append((key, shown, "-" if target is None else f"<= {target[0]:g}", "-"))
+            bound_text = (
+                "-" if target is None else f"{'<=' if target[1] == 'max' else '>='} {target[0]:g}"
+            )
+            rows.append((key, shown, bound_text, "-"))
         else:
             bound, kind = target
             ok = value <= bound if kind == "max" else value >= bound
@@ -130,8 +184,12 @@ def format_perf_table(results: dict[str, float], *, quick: bool = False) -> str:
     return "\n".join(lines)
 
 
-def perf_command(*, as_json: bool = False, quick: bool = False, repeats: int = 7) -> int:
+def perf_command(
+    *, as_json: bool = False, quick: bool = False, repeats: int = 7, sim: bool = True
+) -> int:
     """CLI body of ``graspview perf``: print the table (or JSON) and return the exit code 0."""
     results = run_perf(quick=quick, repeats=repeats)
+    if sim:
+        results.update(run_sim_perf(quick=quick, repeats=repeats))
     print(json.dumps(results, indent=2) if as_json else format_perf_table(results, quick=quick))
     return 0
