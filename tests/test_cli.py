@@ -41,3 +41,13 @@ def test_backends_json_lists_stages_with_availability() -> None:
     for row in rows:
         assert set(row) >= {"stage", "name", "available", "extra", "summary"}
         assert isinstance(row["available"], bool)
+
+
+def test_bench_protocol_commands_match_the_protocols() -> None:
+    from graspview.bench.protocols import ALL, PROTOCOLS
+    from graspview.cli import PAPER_PROTOCOLS
+
+    assert set(PAPER_PROTOCOLS) == {*PROTOCOLS, ALL}
+    for name in PAPER_PROTOCOLS:
+        result = CliRunner().invoke(app, ["bench", name, "--help"])
+        assert result.exit_code == 0, result.output

@@ -194,6 +194,56 @@ def bench_perception_quality(
     )
 
 
+# The paper's protocols (names kept in sync with graspview.bench.protocols.PROTOCOLS by a test).
+PAPER_PROTOCOLS = {
+    "objects": "Table I: the eight targets x w/o, w/ occlusion x RGB-D SV, GraspView SV, MV.",
+    "nbv": "Table II: NBV budget 0-3 x easy, medium, hard occlusion.",
+    "distance": "Table III: camera at 0.30, 0.50, 0.70 m x RGB-D, GraspView.",
+    "alignment": "Table IV: lambda fixed at 1 vs recovered: lambda, pose errors.",
+    "scorers": "Random / heuristic / oracle (/ vlm) scorers on hard occlusion.",
+    "all": "Every protocol above, one folder each, plus one tables.md.",
+}
+
+
+def _protocol_command(protocol: str, summary: str) -> None:
+    def command(
+        trials: Annotated[int, typer.Option(help="Episodes per cell.")] = 20,
+        workers: Annotated[int, typer.Option(help="Parallel episode processes.")] = 1,
+        out: Annotated[Path, typer.Option(help="Output folder (re-run to resume).")] = Path(
+            f"bench-out/{protocol}"
+        ),
+        engine: Annotated[str, typer.Option(help="local (process pool) or ray.")] = "local",
+        seed: Annotated[int, typer.Option(help="Base seed.")] = 0,
+        ray_address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,
+        vlm_base_url: Annotated[
+            str | None, typer.Option(help="OpenAI-compatible server for the vlm scorer.")
+        ] = None,
+        vlm_model: Annotated[str | None, typer.Option(help="Model name on that server.")] = None,
+    ) -> None:
+        from graspview.bench.cli_impl import bench_command
+
+        raise typer.Exit(
+            bench_command(
+                protocol,
+                trials=trials,
+                workers=workers,
+                out=out,
+                engine=engine,
+                seed=seed,
+                ray_address=ray_address,
+                vlm_base_url=vlm_base_url,
+                vlm_model=vlm_model,
+            )
+        )
+
+    command.__doc__ = summary + " Writes episodes.jsonl, summary.json, tables.md and plots."
+    bench_app.command(protocol)(command)
+
+
+for _name, _summary in PAPER_PROTOCOLS.items():
+    _protocol_command(_name, _summary)
+
+
 def main() -> None:
     try:
         app()

@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from graspview.episode import EpisodeArtifacts, EpisodeResult, EpisodeStatus
 from graspview.pipeline import GraspView, PipelineConfig
@@ -31,6 +32,8 @@ class DemoOptions:
     scorer: str = "heuristic"
     planner: str = "antipodal"
     scale: str = "auto"
+    # Keyword arguments of the scorer backend, e.g. the ``vlm`` scorer's server and model.
+    scorer_options: dict[str, Any] | None = None
 
 
 def target_kind_for_query(query: str) -> str:
@@ -78,7 +81,10 @@ def run_episode(
             if options.geometry == "emulated"
             else {},
             "grounding": {"objects": objects} if options.grounding == "oracle" else {},
-            "scorer": {"seed": options.seed} if options.scorer == "random" else {},
+            "scorer": {
+                **({"seed": options.seed} if options.scorer == "random" else {}),
+                **(options.scorer_options or {}),
+            },
         },
     )
     system = GraspView(

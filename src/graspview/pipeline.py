@@ -661,6 +661,9 @@ class _Episode:
             iterations=300,
             up=up_model,
             max_tilt_deg=20.0,
+            # Learned depth bends a plane by more than the 1% inlier band (the emulator's smooth
+            # error is 1%), so a fifth of the table may sit just "below" the fitted plane.
+            max_below_fraction=0.2,
         )
         if plane is None or plane.inlier_fraction < 0.15:
             raise EpisodeFailure(

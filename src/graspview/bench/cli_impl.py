@@ -1,0 +1,86 @@
+"""``graspview bench PROTOCOL``: run a protocol's episodes, then write its tables and plots.
+
+``all`` runs every protocol, each in its own subdirectory of ``--out`` (``out/objects``, ...).
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from pathlib import Path
+from typing import Any
+
+from graspview.bench import protocols as P
+from graspview.bench.report import report_protocol
+from graspview.bench.runner import EpisodeFn, run_real_episode, run_tasks
+
+
+def bench_command(
+    protocol: str,
+    trials: int = P.DEFAULT_TRIALS,
+    workers: int = 1,
+    out: Path = Path("bench-out"),
+    engine: str = "local",
+    seed: int = 0,
+    *,
+    vlm_base_url: str | None = None,
+    vlm_model: str | None = None,
+    ray_address: str | None = None,
+    progress: bool = True,
+    quiet: bool = False,
+    episode_fn: EpisodeFn | None = None,
+) -> int:
+    """Run ``protocol`` (or ``all``) with ``trials`` episodes per cell; returns the exit code.
+
+    ``vlm_base_url`` + ``vlm_model``: add the ``vlm`` scorer (an OpenAI-compatible server) to the
+    ``scorers`` protocol. ``ray_address``: a Ray cluster for ``engine="ray"`` (None: local Ray).
+    Re-running with the same ``out`` resumes.
+    """
+    from rich.console import Console
+
+    console = Console(stderr=True, quiet=quiet)
+    names = P.expand(protocol)
+    scorers = P.SCORERS
+    fn = episode_fn
+    if vlm_base_url or vlm_model:
+        if not (vlm_base_url and vlm_model):
+            raise ValueError("the vlm scorer needs both vlm_base_url and vlm_model")
+        if fn is None:
+            options: dict[str, Any] = {
+                "vlm_backend": "openai",
+                "base_url": vlm_base_url,
+                "model": vlm_model,
+            }
+            fn = functools.partial(run_real_episode, scorer_options=options)
+        scorers = (*scorers, "vlm")
+    out = Path(out)
+    for name in names:
+        directory = out / name if len(names) > 1 else out
+        tasks = P.tasks(name, trials, base_seed=seed, scorers=scorers)
+        t0 = time.perf_counter()
+        stats = run_tasks(
+            tasks,
+            directory,
+            workers=workers,
+            engine=engine,
+            episode_fn=fn,
+            progress=progress and not quiet,
+            ray_address=ray_address,
+            description=name,
+        )
+        written = report_protocol(name, directory)
+        console.print(
+            f"{name}: {stats.ran} episodes run, {stats.skipped} resumed, of {stats.total}, "
+            f"in {time.perf_counter() - t0:.0f} s\n" + "\n".join(f"wrote {p}" for p in written)
+        )
+    if len(names) > 1:
+        # one page with every table, for the README's Results section
+        parts = [(out / name / "tables.md").read_text() for name in names]
+        (out / "tables.md").write_text("\n\n".join(parts))
+        console.print(f"wrote {out / 'tables.md'}")
+    return 0
+
+
+def bench_smoke(out: Path, *, workers: int = 1, progress: bool = False) -> int:
+    """CI smoke test: ``--trials 2`` of every protocol through the real pipeline."""
+    return bench_command(P.ALL, trials=2, workers=workers, out=out, progress=progress, quiet=False)

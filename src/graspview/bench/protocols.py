@@ -1,0 +1,211 @@
+"""The paper's experiments as benchmark protocols: which episodes each one runs.
+
+A protocol is a list of cells; a cell is a point of the experiment's grid (its *factors*, named
+``method``, ``object``, ``occlusion``, ``nbv``, ``distance_m``, ``scorer`` as they apply) and the
+episode options it runs. Each cell runs ``trials`` seeded episodes.
+
+Seeds are paired: the seed of a trial depends on the protocol, the cell's *scene* factors (object,
+occlusion, distance) and the trial index, but not on the method, NBV budget, scorer or alignment
+setting. Every method of a table is therefore tried on the same scenes, which removes scene-to-scene
+variance from the comparisons the paper makes (MV vs SV vs RGB-D on one scene).
+
+Choices the paper leaves open, and why:
+
+- ``objects`` "w/ occ.": the paper does not say how hard its occluded scenes are. Its Table I
+  occluded numbers sit between Table II's medium and hard columns (GraspView SV 33 % vs NBV-0
+  medium 65 / hard 20, mean 42.5; MV 75 % vs 2-NBV medium 85 / hard 70, mean 77.5), so the
+  occluded half alternates medium (even trials) and hard (odd trials): exactly balanced at an even
+  trial count. The row of each episode records the level it ran.
+- ``nbv``, ``distance``, ``alignment``, ``scorers`` report one rate over all eight targets (the
+  paper's "Avg SR"): trial ``t`` uses target ``TARGETS[t % 8]``, so 20 trials give 2-3 per target.
+- ``distance`` runs without occlusion so that only the working distance varies (the paper names
+  no occlusion level for Table III); GraspView there is MV with two NBVs.
+- ``alignment`` runs MV (two NBVs) on medium occlusion, scale ``fixed`` (lambda = 1, the paper's
+  "w/o align") vs ``auto`` (metric alignment from the robot's motion).
+- NBV budget 0 is GraspView SV (the paper's row A).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from graspview.demo import DemoOptions
+
+PROTOCOLS: tuple[str, ...] = ("objects", "nbv", "distance", "alignment", "scorers")
+ALL = "all"
+
+# Display names of the methods, as the paper's tables name them.
+METHOD_MODES: dict[str, str] = {
+    "RGB-D (SV)": "rgbd",
+    "GraspView (SV)": "sv",
+    "GraspView (MV)": "mv",
+}
+OCCLUDED_LEVELS: tuple[str, str] = ("medium", "hard")  # objects' "w/ occ.", alternating by trial
+NBV_LEVELS: tuple[str, ...] = ("easy", "medium", "hard")
+NBV_BUDGETS: tuple[int, ...] = (0, 1, 2, 3)
+DISTANCES_M: tuple[float, ...] = (0.30, 0.50, 0.70)
+DISTANCE_METHODS: dict[str, str] = {"RealSense (RGB-D)": "rgbd", "GraspView": "mv"}
+ALIGNMENT_SETTINGS: dict[str, str] = {"w/o align": "fixed", "w align": "auto"}
+SCORERS: tuple[str, ...] = ("random", "heuristic", "oracle")
+DEFAULT_TRIALS = 20
+
+# Factors that define the scene of a trial (the rest only change what the robot does in it).
+SCENE_FACTORS: tuple[str, ...] = ("object", "occlusion", "distance_m")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One point of a protocol's grid.
+
+    ``factors``: the table coordinates, in display order (``(("method", "GraspView (MV)"),
+    ("object", "mango"), ...)``). ``options``: the episode options except ``query``,
+    ``occlusion`` and ``seed`` when those vary by trial (``object="*"``: cycle the targets;
+    ``occlusion="occluded"``: alternate ``OCCLUDED_LEVELS``).
+    """
+
+    protocol: str
+    factors: tuple[tuple[str, Any], ...]
+    options: DemoOptions
+
+    @property
+    def factor_dict(self) -> dict[str, Any]:
+        return dict(self.factors)
+
+    @property
+    def cell_id(self) -> str:
+        return ",".join(f"{k}={v}" for k, v in self.factors)
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One episode to run: the unit the runner schedules, keyed for resumption."""
+
+    key: str
+    protocol: str
+    cell_id: str
+    factors: dict[str, Any]
+    trial: int
+    seed: int
+    options: DemoOptions
+    extra: dict[str, Any] = field(default_factory=dict)  # what varied by trial (target, level)
+
+
+def derive_seed(base_seed: int, protocol: str, scene: dict[str, Any], trial: int) -> int:
+    """A stable 31-bit seed from the base seed, protocol, scene factors and trial (no hash())."""
+    text = f"{base_seed}|{protocol}|" + "|".join(f"{k}={scene[k]}" for k in sorted(scene))
+    text += f"|trial={trial}"
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "big") & 0x7FFFFFFF
+
+
+def cells(protocol: str, *, scorers: tuple[str, ...] = SCORERS) -> list[Cell]:
+    """The cells of ``protocol`` (not ``all``; see :func:`expand`)."""
+    from graspview.sim.objects import TARGETS
+
+    out: list[Cell] = []
+    if protocol == "objects":
+        for occlusion in ("none", "occluded"):
+            for method, mode in METHOD_MODES.items():
+                for kind in TARGETS:
+                    out.append(
+                        Cell(
+                            protocol,
+                            (("method", method), ("occlusion", occlusion), ("object", kind)),
+                            DemoOptions(mode=mode, nbv=2, distance_m=0.5),
+                        )
+                    )
+    elif protocol == "nbv":
+        for budget in NBV_BUDGETS:
+            for level in NBV_LEVELS:
+                mode = "sv" if budget == 0 else "mv"
+                out.append(
+                    Cell(
+                        protocol,
+                        (("nbv", budget), ("occlusion", level), ("object", "*")),
+                        DemoOptions(mode=mode, nbv=budget, occlusion=level),
+                    )
+                )
+    elif protocol == "distance":
+        for method, mode in DISTANCE_METHODS.items():
+            for d in DISTANCES_M:
+                out.append(
+                    Cell(
+                        protocol,
+                        (("method", method), ("distance_m", d), ("object", "*")),
+                        DemoOptions(mode=mode, nbv=2, occlusion="none", distance_m=d),
+                    )
+                )
+    elif protocol == "alignment":
+        for setting, scale in ALIGNMENT_SETTINGS.items():
+            out.append(
+                Cell(
+                    protocol,
+                    (("method", setting), ("occlusion", "medium"), ("object", "*")),
+                    DemoOptions(mode="mv", nbv=2, occlusion="medium", scale=scale),
+                )
+            )
+    elif protocol == "scorers":
+        for scorer in scorers:
+            out.append(
+                Cell(
+                    protocol,
+                    (("scorer", scorer), ("occlusion", "hard"), ("object", "*")),
+                    DemoOptions(mode="mv", nbv=2, occlusion="hard", scorer=scorer),
+                )
+            )
+    else:
+        known = ", ".join((*PROTOCOLS, ALL))
+        raise ValueError(f"unknown protocol {protocol!r}; known: {known}")
+    return out
+
+
+def expand(protocol: str) -> tuple[str, ...]:
+    """``all`` -> every protocol; a protocol name -> itself (checked)."""
+    if protocol == ALL:
+        return PROTOCOLS
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {protocol!r}; known: {', '.join((*PROTOCOLS, ALL))}")
+    return (protocol,)
+
+
+def tasks(
+    protocol: str, trials: int, *, base_seed: int = 0, scorers: tuple[str, ...] = SCORERS
+) -> list[EpisodeTask]:
+    """Every episode of ``protocol``, ordered trial-major so a partial run covers all cells."""
+    from graspview.sim.objects import TARGETS
+
+    if trials < 1:
+        raise ValueError(f"trials must be >= 1, got {trials}")
+    grid = cells(protocol, scorers=scorers)
+    out: list[EpisodeTask] = []
+    for trial in range(trials):
+        for cell in grid:
+            f = cell.factor_dict
+            kind = f["object"] if f.get("object", "*") != "*" else TARGETS[trial % len(TARGETS)]
+            occlusion = f.get("occlusion", cell.options.occlusion)
+            if occlusion == "occluded":
+                occlusion = OCCLUDED_LEVELS[trial % len(OCCLUDED_LEVELS)]
+            distance_m = float(f.get("distance_m", cell.options.distance_m))
+            scene = {"object": kind, "occlusion": occlusion, "distance_m": distance_m}
+            seed = derive_seed(base_seed, protocol, scene, trial)
+            options = replace(
+                cell.options,
+                query=f"the {kind}",
+                occlusion=occlusion,
+                distance_m=distance_m,
+                seed=seed,
+            )
+            out.append(
+                EpisodeTask(
+                    key=f"{protocol}/{cell.cell_id}/trial={trial}",
+                    protocol=protocol,
+                    cell_id=cell.cell_id,
+                    factors=f,
+                    trial=trial,
+                    seed=seed,
+                    options=options,
+                    extra={"target": kind, "occlusion_level": occlusion},
+                )
+            )
+    return out

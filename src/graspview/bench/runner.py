@@ -1,0 +1,291 @@
+"""Run a protocol's episodes: local process pool or Ray, resumable, one JSON row per episode.
+
+``episodes.jsonl`` is the run's only state. The parent process is its single writer: each finished
+episode is appended as one line (flushed and fsynced) with its key; a re-run reads the file, skips
+the keys already there and runs the rest, so an interrupted run continues where it stopped and no
+episode is counted twice. A torn last line (the process was killed mid-write) is dropped on resume.
+
+Episodes are independent and fully determined by their options (seed included), so the local pool
+and Ray give identical rows apart from wall-clock timings and the worker's host/pid.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from graspview.bench.protocols import EpisodeTask
+from graspview.demo import DemoOptions
+from graspview.errors import GraspViewError
+
+# An episode function maps options to the row's ``result`` (EpisodeResult.to_dict() content).
+# Tests inject fast fakes; for process pools and Ray it must be a picklable module-level function.
+EpisodeFn = Callable[[DemoOptions], dict[str, Any]]
+
+EPISODES_FILE = "episodes.jsonl"
+ENGINES: tuple[str, ...] = ("local", "ray")
+SCENE_FAILED = "scene_failed"  # the harness could not build the scene: excluded from rates
+
+
+class ResumeMismatchError(GraspViewError, ValueError):
+    """``episodes.jsonl`` holds a row whose key matches but whose episode options differ."""
+
+
+@dataclass(frozen=True)
+class RunStats:
+    total: int  # episodes in the protocol
+    skipped: int  # already in episodes.jsonl
+    ran: int  # run now
+    wall_s: float
+
+
+def run_real_episode(
+    options: DemoOptions, scorer_options: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The default episode function: the real scene generator and pipeline (graspview.demo).
+
+    ``scorer_options``: keyword arguments of the scorer backend (the ``vlm`` scorer's server).
+    """
+    import dataclasses
+
+    from graspview.demo import run_episode
+
+    if scorer_options:
+        options = dataclasses.replace(options, scorer_options=scorer_options)
+    result, _artifacts = run_episode(options)
+    return result.to_dict()
+
+
+def _init_worker() -> None:
+    # Each worker renders headless; set before mujoco is first imported in that process.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def execute_task(task: EpisodeTask, episode_fn: EpisodeFn | None = None) -> dict[str, Any]:
+    """Run one task and return its ``episodes.jsonl`` row (never raises for a failed scene)."""
+    _init_worker()
+    fn = episode_fn or run_real_episode
+    t0 = time.perf_counter()
+    try:
+        result = fn(task.options)
+        error = None
+    except Exception as exc:  # the row records it; other episodes go on
+        from graspview.sim.scene import SceneGenerationError
+
+        kind = SCENE_FAILED if isinstance(exc, SceneGenerationError) else "error"
+        result = {"status": kind, "success": False, "reason": f"{type(exc).__name__}: {exc}"}
+        error = kind
+    return {
+        "key": task.key,
+        "protocol": task.protocol,
+        "cell": task.cell_id,
+        "factors": task.factors,
+        "trial": task.trial,
+        "seed": task.seed,
+        **task.extra,
+        "options": asdict(task.options),
+        "harness_error": error,
+        "wall_s": round(time.perf_counter() - t0, 3),
+        "host": f"{platform.node()}:{os.getpid()}",
+        "result": result,
+    }
+
+
+def read_rows(path: Path) -> list[dict[str, Any]]:
+    """Rows of an ``episodes.jsonl``, first occurrence of each key only (a torn line is skipped)."""
+    rows: list[dict[str, Any]] = []
+    seen: set[str] = set()
+    if not path.exists():
+        return rows
+    for line in path.read_text().splitlines():
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a torn write from a killed run; that episode runs again
+        if row.get("key") in seen:
+            continue
+        seen.add(row["key"])
+        rows.append(row)
+    return rows
+
+
+def _repair(path: Path) -> None:
+    """Drop a torn (unterminated or unparsable) tail so appends start on a fresh line."""
+    if not path.exists():
+        return
+    text = path.read_text()
+    lines = text.splitlines(keepends=True)
+    good = []
+    for line in lines:
+        try:
+            json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        good.append(line if line.endswith("\n") else line + "\n")
+    repaired = "".join(good)
+    if repaired != text:
+        path.write_text(repaired)
+
+
+def pending_tasks(tasks: list[EpisodeTask], path: Path) -> tuple[list[EpisodeTask], int]:
+    """Tasks without a row in ``path``; checks that finished rows ran the same options."""
+    done = {row["key"]: row for row in read_rows(path)}
+    todo: list[EpisodeTask] = []
+    for task in tasks:
+        row = done.get(task.key)
+        if row is None:
+            todo.append(task)
+        elif row.get("options") != json.loads(json.dumps(asdict(task.options))):
+            raise ResumeMismatchError(
+                f"{path} already holds {task.key} run with different options "
+                f"({row.get('options')} vs {asdict(task.options)}): the protocol or --seed "
+                "changed since; use a fresh --out directory"
+            )
+    return todo, len(tasks) - len(todo)
+
+
+def _run_local(
+    todo: list[EpisodeTask], workers: int, episode_fn: EpisodeFn | None
+) -> Iterator[dict[str, Any]]:
+    if workers <= 1:
+        for task in todo:
+            yield execute_task(task, episode_fn)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # spawn: forked children would inherit the parent's GL/numba/torch state (not fork-safe).
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker) as pool:
+        futures = [pool.submit(execute_task, task, episode_fn) for task in todo]
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        finally:
+            for future in futures:
+                future.cancel()  # on interruption, queued episodes are dropped, not run
+
+
+def _run_ray(
+    todo: list[EpisodeTask], workers: int, episode_fn: EpisodeFn | None, address: str | None
+) -> Iterator[dict[str, Any]]:
+    from graspview.errors import require
+
+    ray = require("ray", feature="the ray engine", extra="ray")
+    if not ray.is_initialized():
+        # address=None starts a local instance; "auto" or "ray://host:10001" joins a cluster.
+        ray.init(address=address, runtime_env={"env_vars": {"MUJOCO_GL": "egl"}})
+    remote_task = ray.remote(num_cpus=1)(execute_task)
+    # Keep at most ``workers`` episodes in flight when asked (0: let Ray schedule all of them).
+    limit = workers if workers > 0 else len(todo)
+    queue = list(todo)
+    in_flight = [
+        remote_task.remote(queue.pop(0), episode_fn) for _ in range(min(limit, len(queue)))
+    ]
+    try:
+        while in_flight:
+            done, in_flight = ray.wait(in_flight, num_returns=1)
+            yield ray.get(done[0])
+            if queue:
+                in_flight.append(remote_task.remote(queue.pop(0), episode_fn))
+    finally:
+        for ref in in_flight:  # interrupted: the cluster stops the episodes nobody will record
+            ray.cancel(ref)
+
+
+def run_tasks(
+    tasks: list[EpisodeTask],
+    out: Path,
+    *,
+    workers: int = 1,
+    engine: str = "local",
+    episode_fn: EpisodeFn | None = None,
+    progress: bool = True,
+    ray_address: str | None = None,
+    description: str = "episodes",
+) -> RunStats:
+    """Run the tasks not yet in ``out/episodes.jsonl`` and append a row for each as it finishes."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if workers < 0:
+        raise ValueError(f"workers must be >= 0, got {workers}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / EPISODES_FILE
+    _repair(path)
+    todo, skipped = pending_tasks(tasks, path)
+    t0 = time.perf_counter()
+    rows: Iterable[dict[str, Any]]
+    if engine == "ray":
+        rows = _run_ray(todo, workers, episode_fn, ray_address)
+    else:
+        rows = _run_local(todo, workers, episode_fn)
+    ran = 0
+    with path.open("a") as sink, _progress(progress, description, len(tasks), skipped) as advance:
+        for row in rows:
+            sink.write(json.dumps(row) + "\n")
+            sink.flush()
+            os.fsync(sink.fileno())
+            ran += 1
+            advance(row)
+    return RunStats(len(tasks), skipped, ran, time.perf_counter() - t0)
+
+
+class _progress:
+    """A rich progress bar with ETA (or nothing), as a context manager yielding ``advance(row)``."""
+
+    def __init__(self, enabled: bool, description: str, total: int, done: int) -> None:
+        self.enabled, self.description, self.total, self.done = enabled, description, total, done
+        self.successes = 0
+
+    def __enter__(self) -> Callable[[dict[str, Any]], None]:
+        if not self.enabled:
+            return lambda row: None
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[note]}"),
+            console=Console(stderr=True),
+            transient=False,
+        )
+        self.bar.start()
+        # The ETA counts only episodes run now: the resumed ones took no time in this run.
+        self.task = self.bar.add_task(
+            self.description, total=self.total - self.done, note=f"(resumed {self.done})"
+        )
+
+        def advance(row: dict[str, Any]) -> None:
+            self.successes += bool(row["result"].get("success"))
+            self.bar.update(
+                self.task,
+                advance=1,
+                note=f"(resumed {self.done}) {self.successes} successes",
+            )
+
+        return advance
+
+    def __exit__(self, *exc: object) -> None:
+        if self.enabled:
+            self.bar.stop()
