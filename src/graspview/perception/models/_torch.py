@@ -75,6 +75,30 @@ def load_pretrained(cls: Any, model_path: str | Path, backend: str, **kwargs: An
         ) from exc
 
 
+def load_model_and_tokenizer(
+    model_cls: Any,
+    model_path: str | Path | None,
+    backend: str,
+    *,
+    model: Any = None,
+    tokenizer: Any = None,
+    device: Any,
+) -> tuple[Any, Any]:
+    """The given ``model``/``tokenizer``, or each loaded from ``model_path`` where not given.
+
+    The model is moved to ``device`` and put in eval mode. Loading needs a path the user chose.
+    """
+    import transformers
+
+    if model is None or tokenizer is None:
+        path = require_model_path(model_path, backend)
+        if model is None:
+            model = load_pretrained(model_cls, path, backend)
+        if tokenizer is None:
+            tokenizer = load_pretrained(transformers.AutoTokenizer, path, backend)
+    return model.to(device).eval(), tokenizer
+
+
 def resize_rgb(image: NDArray[np.uint8], hw: tuple[int, int], resample: str = "bicubic") -> NDArray:
     """Resize an (H, W, 3) uint8 image to ``hw`` with PIL; float32 in [0, 1]."""
     from PIL import Image

@@ -24,7 +24,7 @@ from graspview.perception.models._torch import (
     clip_boxes,
     cxcywh_to_xyxy,
     import_transformers,
-    load_pretrained,
+    load_model_and_tokenizer,
     require_model_path,
     resize_rgb,
     select_device,
@@ -76,17 +76,14 @@ class GroundingDinoGrounder:
 
         self._torch = torch
         self.device = select_device(device)
-        if model is None or tokenizer is None:
-            path = require_model_path(model_path, self.name)
-            model = (
-                model
-                if model is not None
-                else load_pretrained(transformers.GroundingDinoForObjectDetection, path, self.name)
-            )
-            if tokenizer is None:
-                tokenizer = load_pretrained(transformers.AutoTokenizer, path, self.name)
-        self.model = model.to(self.device).eval()
-        self.tokenizer = tokenizer
+        self.model, self.tokenizer = load_model_and_tokenizer(
+            transformers.GroundingDinoForObjectDetection,
+            model_path,
+            self.name,
+            model=model,
+            tokenizer=tokenizer,
+            device=self.device,
+        )
         self.box_threshold = float(box_threshold)
         self.max_boxes = int(max_boxes)
         self.shortest_edge = int(shortest_edge)

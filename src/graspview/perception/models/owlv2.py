@@ -23,7 +23,7 @@ from graspview.perception.models._torch import (
     clip_boxes,
     cxcywh_to_xyxy,
     import_transformers,
-    load_pretrained,
+    load_model_and_tokenizer,
     require_model_path,
     resize_rgb,
     select_device,
@@ -59,17 +59,14 @@ class Owlv2Grounder:
 
         self._torch = torch
         self.device = select_device(device)
-        if model is None or tokenizer is None:
-            path = require_model_path(model_path, self.name)
-            model = (
-                model
-                if model is not None
-                else load_pretrained(transformers.Owlv2ForObjectDetection, path, self.name)
-            )
-            if tokenizer is None:
-                tokenizer = load_pretrained(transformers.AutoTokenizer, path, self.name)
-        self.model = model.to(self.device).eval()
-        self.tokenizer = tokenizer
+        self.model, self.tokenizer = load_model_and_tokenizer(
+            transformers.Owlv2ForObjectDetection,
+            model_path,
+            self.name,
+            model=model,
+            tokenizer=tokenizer,
+            device=self.device,
+        )
         self.score_threshold = float(score_threshold)
         self.max_boxes = int(max_boxes)
         self.max_text_len = int(max_text_len)

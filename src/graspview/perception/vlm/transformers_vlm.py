@@ -29,7 +29,7 @@ from graspview.perception.models._torch import (
     CLIP_MEAN,
     CLIP_STD,
     import_transformers,
-    load_pretrained,
+    load_model_and_tokenizer,
     require_model_path,
     resize_rgb,
     select_device,
@@ -122,16 +122,14 @@ class TransformersVLM:
 
         self._torch = torch
         self.device = select_device(device)
-        if model is None or tokenizer is None:
-            path = require_model_path(model_path, "transformers VLM")
-            if model is None:
-                model = load_pretrained(
-                    transformers.AutoModelForImageTextToText, path, "transformers VLM"
-                )
-            if tokenizer is None:
-                tokenizer = load_pretrained(transformers.AutoTokenizer, path, "transformers VLM")
-        self.model = model.to(self.device).eval()
-        self.tokenizer = tokenizer
+        self.model, self.tokenizer = load_model_and_tokenizer(
+            transformers.AutoModelForImageTextToText,
+            model_path,
+            "transformers VLM",
+            model=model,
+            tokenizer=tokenizer,
+            device=self.device,
+        )
         vision = self.model.config.vision_config
         self.patch_size = int(vision.patch_size)
         self.temporal_patch_size = int(vision.temporal_patch_size)
@@ -140,9 +138,9 @@ class TransformersVLM:
         self.min_pixels = int(min_pixels)
         self.max_pixels = int(max_pixels)
         cfg = self.model.config
-        self.image_token = tokenizer.convert_ids_to_tokens(int(cfg.image_token_id))
-        self.vision_start = tokenizer.convert_ids_to_tokens(int(cfg.vision_start_token_id))
-        self.vision_end = tokenizer.convert_ids_to_tokens(int(cfg.vision_end_token_id))
+        self.image_token = self.tokenizer.convert_ids_to_tokens(int(cfg.image_token_id))
+        self.vision_start = self.tokenizer.convert_ids_to_tokens(int(cfg.vision_start_token_id))
+        self.vision_end = self.tokenizer.convert_ids_to_tokens(int(cfg.vision_end_token_id))
 
     def prepare(
         self, prompt: str, images: Sequence[NDArray[np.uint8]], system: str | None = None
