@@ -100,10 +100,11 @@ class PipelineConfig:
     )
     early_stop_min_gain: float = 0.02  # stop when no candidate beats the current view by this
     revisit_distance_m: float = 0.03  # candidates this close to a captured view add nothing
-    # Drop the least confident half of each view's points: flying pixels at depth edges otherwise
-    # wall the target in and every grasp "collides". VGGT's own demo filters by a confidence
-    # percentile in the same way.
-    confidence_quantile: float = 0.5
+    # Keep a view's points whose confidence is at least this fraction of that view's 90th
+    # percentile: flying pixels at depth edges otherwise wall the target in and every grasp
+    # "collides", while a plain percentile cut would also drop whole surfaces the model is merely
+    # less sure of (the translucent bottle).
+    min_relative_confidence: float = 0.3
     min_object_points: int = 30
     extraction: ExtractionConfig = field(default_factory=ExtractionConfig)
     max_grasp_attempts: int = 5
@@ -646,7 +647,7 @@ class _Episode:
         keep = np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0)
         if mask0 is not None:
             keep &= ~mask0.reshape(-1)
-        keep &= conf >= np.quantile(conf, self.cfg.confidence_quantile)
+        keep &= _confident(conf, self.cfg.min_relative_confidence)
         pts = pts[keep]
         if len(pts) < 100:
             raise EpisodeFailure(
@@ -693,7 +694,7 @@ class _Episode:
             pts = recon.points_model[s].reshape(-1, 3).astype(np.float64) * scale
             conf = recon.confidence[s].reshape(-1)
             valid = np.isfinite(pts).all(axis=1) & (recon.depth[s].reshape(-1) > 0)
-            valid &= conf >= np.quantile(conf, cfg.confidence_quantile)
+            valid &= _confident(conf, cfg.min_relative_confidence)
             # The wrist camera sees its own fingers: drop those points (in view s's own camera
             # frame, as the model placed them) or they linger as obstacles after the arm moves.
             T_cam_tcp = self.captures[order[s]].T_cam_tcp
@@ -892,6 +893,11 @@ class _Episode:
         )
         self.grasp_view = 0
         return self._plan_and_execute(obs.T_base_cam, obj, points_base)
+
+
+def _confident(confidence: NDArray[Any], min_relative: float) -> NDArray[np.bool_]:
+    """Pixels whose confidence reaches ``min_relative`` of the view's 90th percentile."""
+    return np.asarray(confidence >= min_relative * np.quantile(confidence, 0.9), dtype=bool)
 
 
 def _to_grid(mask: NDArray[np.bool_] | None, recon: Reconstruction) -> NDArray[np.bool_] | None:
