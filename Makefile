@@ -5,7 +5,7 @@ STAMP  := $(VENV)/.setup-stamp
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup demo test test-all lint format typecheck perf clean
+.PHONY: setup demo test test-all bench-smoke lint format typecheck perf clean
 
 setup: $(STAMP)
 
@@ -21,6 +21,10 @@ test: setup
 
 test-all: setup
 	$(PY) -m pytest -q
+
+# Every paper protocol at 2 trials per cell through the real pipeline (CI's smoke run).
+bench-smoke: setup
+	$(VENV)/bin/graspview bench all --trials 2 --workers 2 --out out/bench-smoke
 
 lint: setup
 	$(VENV)/bin/ruff check src tests

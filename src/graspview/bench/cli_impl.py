@@ -12,7 +12,7 @@ from typing import Any
 
 from graspview.bench import protocols as P
 from graspview.bench.report import report_protocol
-from graspview.bench.runner import EpisodeFn, run_real_episode, run_tasks
+from graspview.bench.runner import EpisodeFn, read_rows, run_real_episode, run_tasks
 
 
 def bench_command(
@@ -78,6 +78,16 @@ def bench_command(
         parts = [(out / name / "tables.md").read_text() for name in names]
         (out / "tables.md").write_text("\n\n".join(parts))
         console.print(f"wrote {out / 'tables.md'}")
+    # An episode that crashed (status "error") is a bug, not a result: say so in the exit code.
+    crashed = [
+        row["key"]
+        for name in names
+        for row in read_rows((out / name if len(names) > 1 else out) / "episodes.jsonl")
+        if (row.get("result") or {}).get("status") == "error"
+    ]
+    if crashed:
+        console.print(f"[red]{len(crashed)} episode(s) crashed[/red], e.g. {crashed[:3]}")
+        return 1
     return 0
 
 
