@@ -402,13 +402,18 @@ class _Episode:
             status, reason = self._grasp()
             if status is EpisodeStatus.SUCCESS:
                 return status, reason
-            retryable = status in (EpisodeStatus.GRASP_FAILED, EpisodeStatus.NO_FEASIBLE_GRASP)
+            # Another view can complete the cloud, so planning failures count too.
+            retryable = status in (
+                EpisodeStatus.GRASP_FAILED,
+                EpisodeStatus.NO_FEASIBLE_GRASP,
+                EpisodeStatus.NO_GRASP,
+            )
             if (
                 cfg.reenter_nbv_on_failure
                 and retryable
                 and not reentered
                 and self._nbv_count() < budget
-                and self._nbv_step()
+                and self._nbv_step(force=True)
             ):
                 reentered = True
                 self.say("every grasp failed: re-entering NBV once")
@@ -431,8 +436,12 @@ class _Episode:
             truth_visible_fraction=self.system.truth_visible_fraction,
         )
 
-    def _nbv_step(self) -> bool:
-        """Choose, move to and capture one next-best view; False when the loop should stop."""
+    def _nbv_step(self, *, force: bool = False) -> bool:
+        """Choose, move to and capture one next-best view; False when the loop should stop.
+
+        ``force`` (re-entry after failed grasps) moves to the best candidate even when it is not
+        expected to beat the current view: what was seen from here was not enough.
+        """
         cfg = self.cfg
         fused = self.fused
         assert fused is not None  # set by _reconstruct before any NBV step
@@ -516,7 +525,7 @@ class _Episode:
                 )
             )
         gain = float(combined[best]) - current_score
-        stop = gain < cfg.early_stop_min_gain
+        stop = gain < cfg.early_stop_min_gain and not force
         chosen = None if stop else best
         if chosen is not None:
             images[chosen] = replace(images[chosen], chosen=True)
