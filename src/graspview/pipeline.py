@@ -735,16 +735,15 @@ class _Episode:
                 EpisodeStatus.TARGET_NOT_FOUND,
                 f"only {int(masked.sum())} reconstructed points fall inside the target mask",
             )
-        candidates_idx = np.flatnonzero(masked)
-        extraction = extract_object(points_base[candidates_idx], cfg.extraction)
-        if len(extraction.indices) < cfg.min_object_points:
+        kept = self._extract_target(points_base, masked)
+        if len(kept) < cfg.min_object_points:
             raise EpisodeFailure(
                 EpisodeStatus.NO_GRASP,
-                f"object extraction kept {len(extraction.indices)} of {len(candidates_idx)} target "
+                f"object extraction kept {len(kept)} of {int(masked.sum())} target "
                 "points (too few to plan a grasp)",
             )
         target = np.zeros(len(points_base), bool)
-        target[candidates_idx[extraction.indices]] = True
+        target[kept] = True
         obj = points_base[target]
         return _Fused(
             points_base=points_base,
@@ -757,6 +756,31 @@ class _Episode:
             reconstruction=recon,
             order=order,
         )
+
+    def _extract_target(
+        self, points_base: NDArray[np.float64], masked: NDArray[np.bool_]
+    ) -> NDArray[np.int64]:
+        """Indices of the target's cloud: its masked points above the support, then the chain.
+
+        The support plane is fitted on the whole scene cloud: fitted on the target's own points it
+        is the target's top face (a ruler, a box lid), and removing it removes the object.
+        """
+        ex = self.cfg.extraction
+        idx = np.flatnonzero(masked)
+        with self.timed("support_plane"):
+            plane = fit_plane_ransac(
+                points_base,
+                distance=ex.plane_distance,
+                rng=np.random.default_rng(ex.seed),
+                iterations=ex.plane_iterations,
+                up=np.asarray(ex.up_base, dtype=np.float64),
+                max_tilt_deg=ex.plane_max_tilt_deg,
+                max_below_fraction=0.2,  # learned depth bends the table (see _table_plane_scale)
+            )
+        if plane is not None and plane.inlier_fraction >= ex.plane_min_inlier_fraction:
+            idx = idx[plane.signed_distance[idx] >= ex.plane_distance]
+        extraction = extract_object(points_base[idx], replace(ex, remove_plane=False))
+        return idx[extraction.indices]
 
     # --- grasping --------------------------------------------------------------------------------
     def _choose_grasp_view(self) -> int:
@@ -887,15 +911,14 @@ class _Episode:
             colors = obs.rgb[valid]
             target_px = mask.mask[valid]
             points_base = transform_points(obs.T_base_cam, points_cam)
-            idx = np.flatnonzero(target_px)
-            extraction = extract_object(points_base[idx], cfg.extraction)
-        if len(extraction.indices) < cfg.min_object_points:
+            kept = self._extract_target(points_base, target_px)
+        if len(kept) < cfg.min_object_points:
             raise EpisodeFailure(
                 EpisodeStatus.NO_VALID_DEPTH,
-                f"object extraction kept {len(extraction.indices)} depth points of the target",
+                f"object extraction kept {len(kept)} depth points of the target",
             )
         target = np.zeros(len(points_base), bool)
-        target[idx[extraction.indices]] = True
+        target[kept] = True
         obj = points_base[target]
         self.fused = _Fused(
             points_base, colors, target, obj, obj.mean(axis=0), 1.0, "metric", None, [0]
