@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+from pathlib import Path
 
 import pytest
 
@@ -214,8 +216,13 @@ def test_ray_engine_names_the_extra(tmp_path, monkeypatch) -> None:
 
 
 @pytest.mark.slow
-def test_ray_matches_local(tmp_path) -> None:
+def test_ray_matches_local(tmp_path, monkeypatch) -> None:
     ray = pytest.importorskip("ray")
+    # Ray's workers import the episode function by module name: let them find this test module.
+    here = str(Path(__file__).resolve().parent)
+    monkeypatch.setenv(
+        "PYTHONPATH", os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p)
+    )
     tasks = P.tasks("alignment", 2)
     run_tasks(tasks, tmp_path / "local", episode_fn=fake_episode, progress=False)
     try:
