@@ -62,6 +62,7 @@ from graspview.perception.base import (
     TargetNotFound,
 )
 from graspview.pointcloud.extract import ExtractionConfig, extract_object
+from graspview.pointcloud.masks import fuse_view_masks
 from graspview.pointcloud.plane import fit_plane_ransac
 from graspview.robots.base import Observation, Robot
 
@@ -160,8 +161,6 @@ class _Fused:
     center_base: NDArray[np.float64]
     scale: float
     scale_source: str
-    reconstruction: Reconstruction | None
-    order: list[int]  # capture indices in reconstruction order (best view first)
 
 
 ProgressFn = Callable[[str], None]
@@ -711,14 +710,12 @@ class _Episode:
                 T_cam_ref = recon.T_cam_model[s] @ inv_pose(recon.T_cam_model[0])
                 T_cam_ref[:3, 3] *= scale
                 valid &= ~points_in_gripper(transform_points(T_cam_ref, pts), T_cam_tcp)
-            rgb = _to_grid_image(images[s], recon)
+            rgb = _sample_to_grid(images[s], recon)
             mask = masks_grid[s]
             is_target = np.zeros(len(pts), bool) if mask is None else mask.reshape(-1).copy()
             if s > 0 and ref_mask is not None and mask is not None:
                 # Best view wins near its mask boundary: another view's point that projects into the
                 # best view within that band takes the best view's label.
-                from graspview.pointcloud.masks import fuse_view_masks
-
                 _, keep_other = fuse_view_masks(
                     ref_mask, mask, recon.points_model[s].astype(np.float64), recon.K[0]
                 )
@@ -753,8 +750,6 @@ class _Episode:
             center_base=obj.mean(axis=0),
             scale=scale,
             scale_source=source,
-            reconstruction=recon,
-            order=order,
         )
 
     def _extract_target(
@@ -920,9 +915,7 @@ class _Episode:
         target = np.zeros(len(points_base), bool)
         target[kept] = True
         obj = points_base[target]
-        self.fused = _Fused(
-            points_base, colors, target, obj, obj.mean(axis=0), 1.0, "metric", None, [0]
-        )
+        self.fused = _Fused(points_base, colors, target, obj, obj.mean(axis=0), 1.0, "metric")
         self.grasp_view = 0
         return self._plan_and_execute(obs.T_base_cam, obj, points_base)
 
@@ -936,10 +929,6 @@ def _to_grid(mask: NDArray[np.bool_] | None, recon: Reconstruction) -> NDArray[n
     if mask is None:
         return None
     return _sample_to_grid(mask, recon).astype(bool)
-
-
-def _to_grid_image(image: NDArray[np.uint8], recon: Reconstruction) -> NDArray[np.uint8]:
-    return _sample_to_grid(image, recon)
 
 
 def _sample_to_grid(image: NDArray[Any], recon: Reconstruction) -> NDArray[Any]:
