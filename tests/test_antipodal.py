@@ -18,13 +18,13 @@ from graspview.grasping.antipodal import (
     voxel_downsample,
 )
 from graspview.grasping.base import GraspInputError
-from graspview.grasping.collision import (
+from graspview.grasping.postprocess import grasp_to_tcp
+from graspview.hardware.gripper import (
     ROBOTIQ_2F85,
     SupportPlane,
     gripper_collisions,
     support_band,
 )
-from graspview.grasping.postprocess import grasp_to_tcp
 
 CAMERA_BASE = np.array([0.2, 0.0, 0.40])
 OBJECT_XY = np.array([0.5, 0.0])

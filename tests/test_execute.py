@@ -9,7 +9,6 @@ import pytest
 
 from graspview.geometry.se3 import make_pose
 from graspview.grasping.base import GraspExecutionError
-from graspview.grasping.collision import SupportPlane
 from graspview.grasping.execute import (
     AttemptReason,
     ExecutionConfig,
@@ -17,6 +16,7 @@ from graspview.grasping.execute import (
     execute_grasps,
 )
 from graspview.grasping.postprocess import RankedGrasps
+from graspview.hardware.gripper import SupportPlane
 from graspview.robots.base import GripperState, MotionResult, MotionStatus, Observation, Robot
 
 DOWN = np.diag([1.0, -1.0, -1.0])  # TCP approach (+z) pointing along base -z

@@ -17,8 +17,8 @@ from graspview.grasping.base import (
     GraspInputError,
     GraspPlanner,
     GraspSet,
-    check_points,
 )
+from graspview.hardware.gripper import check_points
 
 
 def _random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:

@@ -20,8 +20,8 @@ from graspview.capture.grasp_command import (
     grasp_from_capture,
 )
 from graspview.capture.io import Capture, CaptureInputError, load_capture
-from graspview.grasping.collision import gripper_collisions
 from graspview.grasping.postprocess import grasp_to_tcp
+from graspview.hardware.gripper import gripper_collisions
 
 pytest.importorskip("cv2")
 

@@ -10,7 +10,6 @@ from hypothesis import strategies as st
 from graspview.geometry.camera import look_at
 from graspview.geometry.se3 import axis_angle_to_matrix, is_rigid, make_pose, rot_z, rotation_angle
 from graspview.grasping.base import GraspInputError, GraspSet
-from graspview.grasping.collision import ROBOTIQ_2F85
 from graspview.grasping.postprocess import (
     T_GRASPNET_TCP,
     PostprocessConfig,
@@ -20,6 +19,7 @@ from graspview.grasping.postprocess import (
     tcp_to_grasp,
     top_down_alignment,
 )
+from graspview.hardware.gripper import ROBOTIQ_2F85
 
 
 def test_constant_maps_approach_to_tcp_z_and_closing_to_tcp_x() -> None:

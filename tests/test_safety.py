@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from graspview.geometry.se3 import make_pose, rot_x, rot_z, rotation_angle
-from graspview.grasping.collision import SupportPlane
+from graspview.hardware.gripper import SupportPlane
 from graspview.robots.base import MotionStatus
 from graspview.robots.safety import (
     PEAK_TO_MEAN_SPEED,

@@ -62,8 +62,8 @@ if TYPE_CHECKING:
     from graspview.episode import EpisodeArtifacts, EpisodeResult
     from graspview.pipeline import GraspView
     from graspview.robots.base import Observation
-    from graspview.robots.sim import SimRobot
     from graspview.sim.clutter import ClutterScene
+    from graspview.sim.robot import SimRobot
 
 # Lifted = held by both fingers, off the table (no contact with it) and this far above where it
 # was: an object hanging from its handle tilts, so its centre rises less than the 10 cm lift.
@@ -252,8 +252,8 @@ class ClearOptions:
     pipeline: DemoOptions = field(default_factory=DemoOptions)
 
     def __post_init__(self) -> None:
-        from graspview.robots.sim import COLLISION_MODELS
         from graspview.sim.clutter import check_layout
+        from graspview.sim.robot import COLLISION_MODELS
 
         try:
             check_layout(self.layout)
@@ -1199,7 +1199,7 @@ def _artifact_writer(out: Path) -> ArtifactFn:
 
 def _grasp_image(artifacts: EpisodeArtifacts) -> Any:
     """The grasp view with the chosen grasp's gripper drawn (None without a planned grasp)."""
-    from graspview.grasping.collision import ROBOTIQ_2F85
+    from graspview.hardware.gripper import ROBOTIQ_2F85
     from graspview.report import figures
 
     pos = artifacts.grasp_view

@@ -124,7 +124,7 @@ def check_options(options: DemoOptions) -> str:
             f"--nbv must be between 1 and {MAX_NBV} in mode mv, got {options.nbv} (mode sv "
             "takes no next-best view)"
         )
-    from graspview.robots.sim import COLLISION_MODELS
+    from graspview.sim.robot import COLLISION_MODELS
 
     if options.robot_checks not in COLLISION_MODELS:
         raise UsageError(

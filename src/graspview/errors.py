@@ -39,6 +39,14 @@ class StageOutputError(GraspViewError):
     exit_code = 1
 
 
+class GraspPlanningError(GraspViewError):
+    """Base class of the grasping stage's errors."""
+
+
+class GraspInputError(GraspPlanningError, ValueError):
+    """A planner input (point cloud, pose) has the wrong shape or non-finite values."""
+
+
 class MissingExtraError(GraspViewError, ImportError):
     """An optional dependency is absent; the message names the extra to install.
 

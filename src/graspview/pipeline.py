@@ -59,7 +59,7 @@ from graspview.episode import (
 )
 from graspview.errors import GraspViewError
 from graspview.geometry.se3 import inv_pose, transform_points
-from graspview.grasping.collision import SupportPlane, points_in_gripper, support_band
+from graspview.hardware.gripper import SupportPlane, points_in_gripper, support_band
 from graspview.perception.base import (
     EmptyMaskError,
     InvalidImageError,

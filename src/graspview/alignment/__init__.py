@@ -1,6 +1,6 @@
 """Alignment: metric scale recovery from robot kinematics and pose-error metrics."""
 
-from graspview.alignment.errors import PoseErrors, pose_errors
+from graspview.alignment.pose_metrics import PoseErrors, pose_errors
 from graspview.alignment.scale import (
     SCALE_SOURCES,
     DegenerateMotionError,

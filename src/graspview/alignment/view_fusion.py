@@ -23,7 +23,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from graspview.alignment.errors import pose_errors
+from graspview.alignment.pose_metrics import pose_errors
 from graspview.alignment.refine import ReferenceCloud, RefineConfig, RefineResult, refine_view
 from graspview.alignment.scale import predict_base_cam
 from graspview.geometry.se3 import inv_pose, transform_points

@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     from graspview.calibration.command import ViewPlan
     from graspview.calibration.procedure import CalibrationView, CapturedFrame
     from graspview.robots.base import MotionResult
-    from graspview.robots.sim import SimRobot
+    from graspview.sim.robot import SimRobot
     from graspview.sim.world import CameraConfig, SimWorld
 
 FloatArray = NDArray[np.float64]
@@ -138,7 +138,7 @@ def make_rig(
     T_ee_cam_true: FloatArray | None = None,
 ) -> tuple[SimWorld, SimRobot]:
     """Build the workcell with the board and the wrist camera at ``T_ee_cam_true``."""
-    from graspview.robots.sim import SimRobot
+    from graspview.sim.robot import SimRobot
     from graspview.sim.world import CameraConfig, build_world
 
     board = board or CharucoBoardSpec()

@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from graspview.capture.io import Capture, CaptureInputError, load_capture
-from graspview.grasping.collision import SupportPlane, support_band
+from graspview.hardware.gripper import SupportPlane, support_band
 from graspview.perception.prompt_transfer import PromptTransferConfig
 from graspview.timing import StageTimer
 
@@ -647,7 +647,7 @@ def _width_reason(footprint: tuple[float, float], planner: Any) -> tuple[str, bo
     before planning); wider in one direction says why a planner that then finds nothing had only
     the other, partly unseen, direction to close across.
     """
-    from graspview.grasping.collision import ROBOTIQ_2F85
+    from graspview.hardware.gripper import ROBOTIQ_2F85
 
     geometry = getattr(planner, "geometry", None)
     opening = float(getattr(geometry, "max_width", ROBOTIQ_2F85.max_width))
@@ -677,8 +677,8 @@ def _final_collision_check(
 ) -> NDArray[np.bool_]:
     """Which grasps put the open gripper (or its straight approach) around scene points (or under
     the support plane), checked at full cloud density (planners check a downsampled cloud)."""
-    from graspview.grasping.collision import gripper_collisions
     from graspview.grasping.postprocess import grasp_to_tcp
+    from graspview.hardware.gripper import gripper_collisions
 
     if len(grasps) == 0:
         return np.zeros(0, bool)

@@ -2,7 +2,7 @@
 
 Modules: :mod:`~graspview.grasping.base` (GraspSet, GraspPlanner, errors),
 :mod:`~graspview.grasping.antipodal` (CPU planner), :mod:`~graspview.grasping.graspnet` (GPU
-adapter), :mod:`~graspview.grasping.collision` (gripper boxes vs clouds),
+adapter), :mod:`~graspview.hardware.gripper` (gripper boxes vs clouds),
 :mod:`~graspview.grasping.postprocess` (camera grasps -> ranked base TCP poses),
 :mod:`~graspview.grasping.execute` (checked execution with fallbacks),
 :mod:`~graspview.grasping.bench` (``graspview bench planner``). Only the light base names are

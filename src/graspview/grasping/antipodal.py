@@ -18,7 +18,7 @@ With gravity known, the unseen volume under the observed surface is filled first
 Each candidate is evaluated on the object points between the pads (required width, centring, and
 antipodality: the normals at the two extreme contacts must lie in the friction cone), re-centred
 along the closing axis, and checked best-first against the scene cloud with the finger, palm,
-wrist and camera boxes of :mod:`graspview.grasping.collision` (gripper fully open, short approach
+wrist and camera boxes of :mod:`graspview.hardware.gripper` (gripper fully open, short approach
 sweep). The score blends antipodality, centring, balance about the centre of mass and approach
 direction; greedy NMS keeps distinct grasps.
 
@@ -35,15 +35,16 @@ from numba import njit
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from graspview.grasping.base import GraspInputError, GraspSet, check_points, grasp_rotations
-from graspview.grasping.collision import (
+from graspview.grasping.base import GraspInputError, GraspSet, grasp_rotations
+from graspview.grasping.postprocess import grasp_to_tcp
+from graspview.hardware.gripper import (
     ROBOTIQ_2F85,
     GripperGeometry,
     SupportPlane,
+    check_points,
     gripper_collisions,
     support_band,
 )
-from graspview.grasping.postprocess import grasp_to_tcp
 from graspview.pointcloud.normals import estimate_normals as pointcloud_normals
 
 #: Below this many object points there is no surface to estimate normals or contacts from.
@@ -140,7 +141,7 @@ def support_height(
     bin_size: float = 0.002,
 ) -> tuple[float, NDArray[np.float64]] | None:
     """Height (along ``-gravity``) of the surface the object stands on and its own points'
-    heights relative to it (for :func:`~graspview.grasping.collision.support_band`), or ``None``
+    heights relative to it (for :func:`~graspview.hardware.gripper.support_band`), or ``None``
     if unseen.
 
     The scene around the object's footprint (within ``ring`` horizontally, not on the object) at

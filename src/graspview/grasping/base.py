@@ -21,7 +21,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from graspview.errors import GraspViewError
+from graspview.errors import GraspInputError, GraspPlanningError
 
 GRASP_ROW_SIZE = 17
 
@@ -34,29 +34,8 @@ COLS_TRANSLATION = slice(13, 16)
 COL_OBJECT_ID = 16
 
 
-class GraspPlanningError(GraspViewError):
-    """Base class of the grasping stage's errors."""
-
-
-class GraspInputError(GraspPlanningError, ValueError):
-    """A planner input (point cloud, pose) has the wrong shape or non-finite values."""
-
-
 class GraspExecutionError(GraspPlanningError):
     """Execution was asked to do something impossible (e.g. a non-rigid pose, K < 1)."""
-
-
-def check_points(points: object, name: str, *, allow_empty: bool = False) -> NDArray[np.float64]:
-    """Return ``points`` as a finite (N, 3) float64 array or raise :class:`GraspInputError`."""
-    arr = np.asarray(points, dtype=np.float64)
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise GraspInputError(f"{name} must have shape (N, 3), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        bad = int((~np.isfinite(arr).all(axis=1)).sum())
-        raise GraspInputError(f"{name} contains {bad} point(s) with NaN or infinite coordinates")
-    if not allow_empty and arr.shape[0] == 0:
-        raise GraspInputError(f"{name} is empty")
-    return arr
 
 
 class PlannerOutputError(GraspPlanningError):

@@ -21,9 +21,9 @@ from numpy.typing import NDArray
 
 from graspview.geometry.se3 import inv_pose, transform_points
 from graspview.grasping.base import GraspInputError, GraspPlanner
-from graspview.grasping.collision import points_in_gripper
 from graspview.grasping.execute import ExecutionConfig, execute_grasps
 from graspview.grasping.postprocess import PostprocessConfig, postprocess
+from graspview.hardware.gripper import points_in_gripper
 
 #: Camera placement relative to the target for the single grasp view: back towards the robot and up.
 VIEW_OFFSETS = ((-0.22, 0.0, 0.36), (-0.15, 0.12, 0.38), (-0.15, -0.12, 0.38), (-0.05, 0.0, 0.42))
@@ -110,8 +110,8 @@ def run_trial(
     (default: ``rng``) is the planner's, so that planners drawing different amounts of randomness
     still meet the same scenes when each trial gets its own pair."""
     from graspview.pointcloud.unproject import depth_to_points
-    from graspview.robots.sim import SimRobot
     from graspview.sim.physics import judge_grasp
+    from graspview.sim.robot import SimRobot
     from graspview.sim.world import build_world
 
     clutter = n_distractors > 0

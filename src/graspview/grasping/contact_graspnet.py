@@ -62,10 +62,9 @@ from graspview.grasping.base import (
     GraspInputError,
     GraspPlanningError,
     GraspSet,
-    check_points,
     grasp_rotations,
 )
-from graspview.grasping.collision import ROBOTIQ_2F85, GripperGeometry
+from graspview.hardware.gripper import ROBOTIQ_2F85, GripperGeometry, check_points
 
 log = logging.getLogger(__name__)
 
@@ -478,8 +477,8 @@ class ContactGraspNetPlanner:
             complete_unseen,
             voxel_downsample,
         )
-        from graspview.grasping.collision import gripper_collisions
         from graspview.grasping.postprocess import grasp_to_tcp
+        from graspview.hardware.gripper import gripper_collisions
 
         cfg, geo = self.config, self.geometry
         sh = cfg.shared

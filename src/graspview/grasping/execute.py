@@ -5,7 +5,7 @@ Starting at the grasp-view wrist pose, for each ranked grasp (at most ``max_atte
 1. checks without moving: pre-grasp ``pregrasp_offset`` back along the TCP approach (-z), the
    grasp and the lift pose must be reachable within the joint limits (``robot.check_tcp_pose``);
    the open gripper, swept along the straight approach from the pre-grasp, must miss every point
-   of the GLOBAL cloud (:func:`graspview.grasping.collision.gripper_collisions`);
+   of the GLOBAL cloud (:func:`graspview.hardware.gripper.gripper_collisions`);
 2. only then motion: open, move to the pre-grasp, straight-line approach, close, straight-line lift
    along base +z, re-squeeze to read whether the object is still held.
 
@@ -29,14 +29,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from graspview.geometry.se3 import is_rigid, make_pose
-from graspview.grasping.base import GraspExecutionError, check_points
-from graspview.grasping.collision import (
+from graspview.grasping.base import GraspExecutionError
+from graspview.grasping.postprocess import RankedGrasps
+from graspview.hardware.gripper import (
     ROBOTIQ_2F85,
     GripperGeometry,
     SupportPlane,
+    check_points,
     gripper_collisions,
 )
-from graspview.grasping.postprocess import RankedGrasps
 from graspview.robots.base import MotionResult, MotionStatus, Robot
 
 

@@ -23,7 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from graspview.errors import MissingExtraError
-from graspview.grasping.base import GRASP_ROW_SIZE, GraspPlanningError, GraspSet, check_points
+from graspview.grasping.base import GRASP_ROW_SIZE, GraspPlanningError, GraspSet
+from graspview.hardware.gripper import check_points
 
 _INSTALL_HINT = (
     "graspnet-baseline is not on PyPI: clone github.com/graspnet/graspnet-baseline, build its "

@@ -32,7 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from graspview.geometry.se3 import check_pose, rotation_angle
 from graspview.grasping.base import GraspInputError, GraspSet
-from graspview.grasping.collision import ROBOTIQ_2F85, GripperGeometry
+from graspview.hardware.gripper import ROBOTIQ_2F85, GripperGeometry
 
 T_GRASPNET_TCP: NDArray[np.float64] = np.array(
     [

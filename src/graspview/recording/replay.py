@@ -239,7 +239,7 @@ class ReplayRobot:
         if self._kinematics is None and not self._kinematics_error:
             try:
                 from graspview.geometry.camera import fov_deg
-                from graspview.robots.sim import SimRobot
+                from graspview.sim.robot import SimRobot
                 from graspview.sim.world import CameraConfig, build_world
 
                 h, w = self.image_hw

@@ -137,10 +137,10 @@ def gripper_wireframe_tcp(width_m: float, geometry: Any = None) -> list[NDArray[
 
     TCP convention (grasping/postprocess.py, sim/world.py ``T_EE_TCP``): origin between the pads,
     +z the approach (out of the palm), fingers closing along +-x. ``geometry`` is a
-    :class:`graspview.grasping.collision.GripperGeometry` (default: the Robotiq 2F-85).
+    :class:`graspview.hardware.gripper.GripperGeometry` (default: the Robotiq 2F-85).
     """
     if geometry is None:
-        from graspview.grasping.collision import ROBOTIQ_2F85
+        from graspview.hardware.gripper import ROBOTIQ_2F85
 
         geometry = ROBOTIQ_2F85
     w = float(width_m)

@@ -696,7 +696,7 @@ def _grasp(result: EpisodeResult, artifacts: EpisodeArtifacts) -> str:
         else:
             T_base_cam = None
         if T_base_cam is not None:
-            from graspview.grasping.collision import ROBOTIQ_2F85
+            from graspview.hardware.gripper import ROBOTIQ_2F85
 
             if artifacts.grasp_width_m is not None:
                 width = float(artifacts.grasp_width_m)

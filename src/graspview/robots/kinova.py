@@ -66,7 +66,7 @@ from graspview.robots.safety import ApprovedMotion, SafetyEnvelope, SafetyLimits
 if TYPE_CHECKING:
     from graspview.cameras import Camera
     from graspview.cell import CellConfig, RobotConfig
-    from graspview.grasping.collision import SupportPlane
+    from graspview.hardware.gripper import SupportPlane
     from graspview.robots.ik import IKResult
 
 log = logging.getLogger(__name__)
@@ -474,7 +474,7 @@ class Gen3Kinematics:
     ) -> None:
         import mujoco
 
-        from graspview.robots.sim import SimRobot
+        from graspview.sim.robot import SimRobot
         from graspview.sim.world import (
             CONTINUOUS_LIMIT,
             EE_SITE,

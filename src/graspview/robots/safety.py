@@ -14,7 +14,7 @@ a refusal is a :class:`~graspview.robots.base.MotionResult` saying why:
   envelope chooses the duration (joint moves) or the speed (straight lines) that respects every
   joint's peak speed, the maximum Cartesian speed and the maximum angular speed;
 - ``COLLISION``: the gripper (fingers fully open, palm, wrist and camera boxes of
-  :mod:`graspview.grasping.collision`, inflated by a margin) along the sampled TCP path contains a
+  :mod:`graspview.hardware.gripper`, inflated by a margin) along the sampled TCP path contains a
   point of the current global scene cloud; or no scene cloud was ever given (a motion is only
   allowed once the robot knows what is around it: ``set_scene_cloud`` with an empty array declares
   an empty scene; ``unmapped_motion_m`` allows short moves before that);
@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from graspview.geometry.se3 import check_pose, rotation_angle
-from graspview.grasping.collision import (
+from graspview.hardware.gripper import (
     ROBOTIQ_2F85,
     GripperGeometry,
     SupportPlane,

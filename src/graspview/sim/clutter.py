@@ -54,7 +54,7 @@ from graspview.errors import GraspViewError
 from graspview.sim.scene import SceneGenerationError, SceneObject, object_record
 
 if TYPE_CHECKING:
-    from graspview.robots.sim import SimRobot
+    from graspview.sim.robot import SimRobot
     from graspview.sim.world import CameraConfig, SimWorld
 
 FloatArray = NDArray[np.float64]
@@ -514,8 +514,8 @@ def make_clutter_scene(
     """
     from functools import partial
 
-    from graspview.robots.sim import SimRobot
     from graspview.sim import objects
+    from graspview.sim.robot import SimRobot
     from graspview.sim.types import ObjectPlacement
     from graspview.sim.world import CameraConfig as _CameraConfig
     from graspview.sim.world import build_world

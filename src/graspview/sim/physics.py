@@ -21,7 +21,7 @@ from graspview.geometry.se3 import check_pose, make_pose
 from graspview.robots.base import MotionResult, MotionStatus
 
 if TYPE_CHECKING:
-    from graspview.robots.sim import SimRobot
+    from graspview.sim.robot import SimRobot
     from graspview.sim.world import SimWorld
 
 SUCCESS_LIFT_M = 0.05
@@ -151,8 +151,8 @@ def _bench_placement(kind: str, rng: np.random.Generator) -> Any:
 def bench_attempt(kind: str, rng: np.random.Generator, seed: int = 0) -> GraspOutcome:
     """One physics-bench trial: ``kind`` alone on a clear table at a random pose, settled; the first
     feasible scripted grasp (true object pose @ canonical ``T_obj_tcp``) is executed and judged."""
-    from graspview.robots.sim import SimRobot
     from graspview.sim import objects
+    from graspview.sim.robot import SimRobot
     from graspview.sim.world import build_world
 
     world = build_world([_bench_placement(kind, rng)], seed=seed)

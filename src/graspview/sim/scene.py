@@ -36,7 +36,7 @@ from graspview.errors import GraspViewError, UsageError
 from graspview.geometry.camera import look_at
 
 if TYPE_CHECKING:
-    from graspview.robots.sim import SimRobot
+    from graspview.sim.robot import SimRobot
     from graspview.sim.world import CameraConfig, SimWorld
 
 FloatArray = NDArray[np.float64]
@@ -230,7 +230,7 @@ def object_record(obj: Any, object_index: dict[str, int], **extra: Any) -> dict[
 
 def _probe_robot(camera: CameraConfig) -> SimRobot:
     """An arm in an empty workcell, for cheap reachability checks of candidate views."""
-    from graspview.robots.sim import SimRobot
+    from graspview.sim.robot import SimRobot
     from graspview.sim.world import build_world
 
     key = camera
@@ -469,8 +469,8 @@ def _scenes_with_one_world(
     """Choose an object set, build its world once and try up to ``LAYOUTS_PER_WORLD`` layouts."""
     from functools import partial
 
-    from graspview.robots.sim import SimRobot
     from graspview.sim import objects
+    from graspview.sim.robot import SimRobot
     from graspview.sim.types import ObjectPlacement
     from graspview.sim.world import build_world
 

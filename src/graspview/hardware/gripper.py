@@ -20,8 +20,21 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from graspview.errors import GraspInputError
 from graspview.geometry.se3 import inv_pose, transform_points
-from graspview.grasping.base import GraspInputError, check_points
+
+
+def check_points(points: object, name: str, *, allow_empty: bool = False) -> NDArray[np.float64]:
+    """Return ``points`` as a finite (N, 3) float64 array or raise :class:`GraspInputError`."""
+    arr = np.asarray(points, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise GraspInputError(f"{name} must have shape (N, 3), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = int((~np.isfinite(arr).all(axis=1)).sum())
+        raise GraspInputError(f"{name} contains {bad} point(s) with NaN or infinite coordinates")
+    if not allow_empty and arr.shape[0] == 0:
+        raise GraspInputError(f"{name} is empty")
+    return arr
 
 
 @dataclass(frozen=True)

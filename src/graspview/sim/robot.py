@@ -23,7 +23,7 @@ from graspview.robots.base import GripperState, GroundTruth, MotionResult, Motio
 from graspview.robots.ik import DLSIK, IKResult, rotation_error
 
 if TYPE_CHECKING:
-    from graspview.grasping.collision import SupportPlane
+    from graspview.hardware.gripper import SupportPlane
     from graspview.sim.sensors import D455DepthModel
     from graspview.sim.world import SimWorld
 
@@ -314,7 +314,7 @@ class SimRobot:
 
     def _cloud_hit(self, q: NDArray[np.float64], margin: float) -> str | None:
         """The open gripper at configuration ``q`` against the scene cloud."""
-        from graspview.grasping.collision import gripper_collisions
+        from graspview.hardware.gripper import gripper_collisions
 
         cloud = self._cloud_obstacles()
         if cloud is None or not len(cloud):
