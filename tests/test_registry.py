@@ -36,3 +36,34 @@ def test_a_missing_dependency_names_its_extra_and_hint() -> None:
         assert "graspnet-baseline" in str(exc)
     else:
         pytest.skip("graspnetAPI is installed here: nothing is missing")
+
+
+def test_every_factory_in_the_catalogue_names_a_defined_callable() -> None:
+    # backends.toml is data: a module moved or renamed must not leave a stale factory path behind.
+    # Checked from the source text, so no backend's heavy dependencies are imported.
+    import ast
+
+    src = PYPROJECT.parent / "src"
+    for s in registry.all_specs():
+        module, _, attr = s.factory.partition(":")
+        base = src.joinpath(*module.split("."))
+        path = base.with_suffix(".py") if base.with_suffix(".py").exists() else base / "__init__.py"
+        assert path.exists(), f"{s.stage}/{s.name}: no module {module}"
+        tree = ast.parse(path.read_text())
+        defined = {n.name for n in tree.body if isinstance(n, ast.FunctionDef | ast.ClassDef)} | {
+            t.id
+            for n in tree.body
+            if isinstance(n, ast.Assign)
+            for t in n.targets
+            if isinstance(t, ast.Name)
+        }
+        assert attr in defined, f"{s.stage}/{s.name}: {module} defines no {attr}"
+
+
+def test_a_registered_backend_replaces_the_builtin_of_that_name() -> None:
+    before = registry.spec("scorer", "random")
+    try:
+        registry.register("scorer", "random", "x:y", "a stand-in")
+        assert registry.spec("scorer", "random").factory == "x:y"
+    finally:
+        registry._REGISTRY["scorer"]["random"] = before

@@ -10,10 +10,16 @@ needs can be found, without importing them.
 from __future__ import annotations
 
 import importlib
+import importlib.resources
 import importlib.util
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+
+try:
+    import tomllib
+except ImportError:  # pragma: no cover - Python 3.10, where the tomli dependency stands in
+    import tomli as tomllib
 
 
 @dataclass(frozen=True)
@@ -57,9 +63,29 @@ def register(
     return spec
 
 
+_BUILTIN_LOADED = False
+
+
 def _ensure_builtin() -> None:
-    # The built-in catalogue lives in one module so it can be read at a glance.
-    importlib.import_module("graspview.backends")
+    """Register the built-in catalogue (``backends.toml`` beside this module) once."""
+    # The catalogue is data the registry reads, not modules it imports: the registry sits on the
+    # bottom floor and must not depend on the stages it catalogues (tests/test_layers.py).
+    global _BUILTIN_LOADED
+    if _BUILTIN_LOADED:
+        return
+    _BUILTIN_LOADED = True
+    text = importlib.resources.files("graspview").joinpath("backends.toml").read_text("utf-8")
+    for entry in tomllib.loads(text)["backend"]:
+        register(
+            entry["stage"],
+            entry["name"],
+            entry["factory"],
+            entry["summary"],
+            extra=entry.get("extra"),
+            requires=tuple(entry.get("requires", ())),
+            label=entry.get("label", ""),
+            hint=entry.get("hint", ""),
+        )
 
 
 def stages() -> list[str]:
