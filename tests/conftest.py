@@ -36,7 +36,7 @@ def chromium() -> str:
 def small_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A minimal valid recording (two views, model-output arrays, a result) written by the
     recording writer itself, without running an episode."""
-    from graspview.pipeline import PipelineConfig
+    from graspview.pipeline import NBVConfig, PipelineConfig
     from graspview.recording.format import RecordingWriter, to_json_value
     from graspview.robots.base import Observation
 
@@ -49,7 +49,7 @@ def small_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     writer.write_manifest(
         {
             "query": "the mango",
-            "config": to_json_value(PipelineConfig(mode="sv", nbv_budget=0)),
+            "config": to_json_value(PipelineConfig(mode="sv", nbv=NBVConfig(budget=0))),
             "robot": {"name": "fuzz", "K": K, "image_hw": [12, 16], "T_ee_cam": np.eye(4).tolist(),
                       "T_ee_tcp": None, "initial": state},
             "backend_labels": {},

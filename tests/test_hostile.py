@@ -1117,7 +1117,7 @@ def test_probe(probe: Probe, sandbox_base: Path, tmp_path: Path, monkeypatch, re
 def _fault_episode(fault: str) -> tuple[Any, Any]:
     from graspview.grasping.base import GraspSet
     from graspview.perception.base import Mask, ViewScore
-    from graspview.pipeline import GraspView, PipelineConfig
+    from graspview.pipeline import GraspView, NBVConfig, PipelineConfig
     from hostile_world import (
         BoxGrounder,
         BoxReconstructor,
@@ -1209,7 +1209,7 @@ def _fault_episode(fault: str) -> tuple[Any, Any]:
 
         planner = FaultyPlanner()
     system = GraspView(
-        PipelineConfig(mode="mv", nbv_budget=2),
+        PipelineConfig(mode="mv", nbv=NBVConfig(budget=2)),
         grounder=grounder, segmenter=segmenter, reconstructor=reconstructor, scorer=scorer,
         planner=planner,
     )  # fmt: skip

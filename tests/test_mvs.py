@@ -313,16 +313,24 @@ def test_pipeline_with_mvs_labels_the_stereo_start_and_checks_lambda(monkeypatch
 
 def test_pipeline_reports_failed_stereo(monkeypatch) -> None:
     monkeypatch.setenv("MUJOCO_GL", "egl")
-    from graspview.pipeline import GraspView, PipelineConfig
+    from graspview.pipeline import (
+        BackendsConfig,
+        GraspView,
+        NBVConfig,
+        PerceptionConfig,
+        PipelineConfig,
+    )
     from graspview.sim.scene import make_scene
 
     scene = make_scene("mango", "none", 0.5, 4)
     config = PipelineConfig(
         mode="sv",
-        nbv_budget=0,
-        geometry="mvs",
-        stereo_baseline_m=0.0005,  # under a pixel of parallax: no baseline
-        backend_options={"grounding": {"objects": scene.world.objects}},
+        nbv=NBVConfig(budget=0),
+        backends=BackendsConfig(
+            geometry="mvs", options={"grounding": {"objects": scene.world.objects}}
+        ),
+        # under a pixel of parallax: no baseline
+        perception=PerceptionConfig(stereo_baseline_m=0.0005),
     )
     result = GraspView(config).run(scene.robot, "the mango")
     assert result.status.value == "reconstruction_failed"
@@ -335,7 +343,12 @@ def test_pipeline_reports_a_target_without_stereo_depth(monkeypatch) -> None:
     monkeypatch.setenv("MUJOCO_GL", "egl")
     from dataclasses import replace
 
-    from graspview.pipeline import GraspView, PipelineConfig
+    from graspview.pipeline import (
+        BackendsConfig,
+        GraspView,
+        NBVConfig,
+        PipelineConfig,
+    )
     from graspview.sim.scene import make_scene
 
     class BlankTarget(MVSGeometry):
@@ -357,9 +370,10 @@ def test_pipeline_reports_a_target_without_stereo_depth(monkeypatch) -> None:
     scene = make_scene("mango", "none", 0.5, 4, camera=CameraConfig(width=320, height=240))
     config = PipelineConfig(
         mode="sv",
-        nbv_budget=0,
-        geometry="mvs",
-        backend_options={"grounding": {"objects": scene.world.objects}},
+        nbv=NBVConfig(budget=0),
+        backends=BackendsConfig(
+            geometry="mvs", options={"grounding": {"objects": scene.world.objects}}
+        ),
     )
     geometry = BlankTarget(MVSConfig(grid_width=320))  # grid = image, so truth masks line up
     result = GraspView(config, reconstructor=geometry).run(scene.robot, "the mango")

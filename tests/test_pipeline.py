@@ -11,7 +11,7 @@ import pytest
 
 from graspview.demo import DemoOptions, demo_command, run_episode, target_kind_for_query
 from graspview.episode import EpisodeStatus
-from graspview.pipeline import GraspView, PipelineConfig
+from graspview.pipeline import BackendsConfig, GraspView, NBVConfig, PipelineConfig
 from graspview.robots.base import MotionResult, MotionStatus
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -34,10 +34,12 @@ class _ImageCounter(HTMLParser):
 def _sim_config(scene, **kw) -> PipelineConfig:
     objects = scene.world.objects
     return PipelineConfig(
-        backend_options={
-            "geometry": {"seed": 0, "objects": objects},
-            "grounding": {"objects": objects},
-        },
+        backends=BackendsConfig(
+            options={
+                "geometry": {"seed": 0, "objects": objects},
+                "grounding": {"objects": objects},
+            }
+        ),
         **kw,
     )
 
@@ -52,7 +54,7 @@ def test_config_rejects_bad_modes() -> None:
     with pytest.raises(ValueError, match="mode"):
         PipelineConfig(mode="stereo")
     with pytest.raises(ValueError, match="nbv_budget"):
-        PipelineConfig(mode="mv", nbv_budget=0)
+        PipelineConfig(mode="mv", nbv=NBVConfig(budget=0))
 
 
 def test_mv_demo_writes_labelled_result_and_report(tmp_path: Path, capsys) -> None:

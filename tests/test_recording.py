@@ -34,19 +34,21 @@ def recorded(tmp_path_factory: pytest.TempPathFactory):
     With one NBV the seeded scenes tried end before any grasp is executed (every grasp collides),
     which would leave the gripper replay untested.
     """
-    from graspview.pipeline import GraspView, PipelineConfig
+    from graspview.pipeline import BackendsConfig, GraspView, NBVConfig, PipelineConfig
     from graspview.sim.scene import make_scene, visible_fraction
 
     scene = make_scene("mango", "hard", 0.5, 0)
     objects = scene.world.objects
     config = PipelineConfig(
         mode="mv",
-        nbv_budget=2,
+        nbv=NBVConfig(budget=2),
         seed=0,
-        backend_options={
-            "geometry": {"seed": 0, "objects": objects},
-            "grounding": {"objects": objects},
-        },
+        backends=BackendsConfig(
+            options={
+                "geometry": {"seed": 0, "objects": objects},
+                "grounding": {"objects": objects},
+            }
+        ),
     )
     system = GraspView(
         config, truth_visible_fraction=lambda T: visible_fraction(scene.world, T, scene.target)

@@ -16,7 +16,15 @@ from typing import Any
 
 from graspview.episode import EpisodeArtifacts, EpisodeResult, EpisodeStatus
 from graspview.errors import UsageError
-from graspview.pipeline import GraspView, PipelineConfig
+from graspview.pipeline import (
+    BackendsConfig,
+    GraspConfig,
+    GraspView,
+    NBVConfig,
+    PipelineConfig,
+    ScaleConfig,
+    ViewFusionConfig,
+)
 
 #: Everything ``demo_command`` writes into ``--out`` (one run's set; see graspview.outputs).
 DEMO_OUTPUTS: tuple[str, ...] = ("result.json", "report.html", "episode.rrd")
@@ -135,14 +143,7 @@ def check_options(options: DemoOptions) -> str:
             f"geometry_noise must be one of {GEOMETRY_NOISE}, got {options.geometry_noise!r}"
         )
     try:
-        PipelineConfig(
-            mode=options.mode,
-            nbv_budget=options.nbv if options.mode == "mv" else 0,
-            scale=options.scale,
-            fusion=options.fusion,
-            fusion_refine=options.fusion_refine,
-            planner_input=options.planner_input,
-        )
+        pipeline_config(options, ())
     except ValueError as exc:
         raise UsageError(f"{exc}") from exc
     stages = {
@@ -162,32 +163,35 @@ def pipeline_config(options: DemoOptions, objects: Sequence[Any]) -> PipelineCon
     (``SimWorld.objects``: the oracle grounder and the emulated geometry read their records)."""
     return PipelineConfig(
         mode=options.mode,
-        nbv_budget=options.nbv if options.mode == "mv" else 0,
-        geometry=options.geometry,
-        grounding=options.grounding,
-        segmentation=options.segmentation,
-        scorer=options.scorer,
-        planner=options.planner,
-        scale=options.scale,
-        fusion=options.fusion,
-        fusion_refine=options.fusion_refine,
-        planner_input=options.planner_input,
-        candidate_truth=options.candidate_truth,
         seed=options.seed,
-        backend_options={
-            "geometry": {
-                "seed": options.seed,
-                "objects": objects,
-                "noise": emulation_noise(options.geometry_noise),
-            }
-            if options.geometry == "emulated"
-            else {},
-            "grounding": {"objects": objects} if options.grounding == "oracle" else {},
-            "scorer": {
-                **({"seed": options.seed} if options.scorer == "random" else {}),
-                **(options.scorer_options or {}),
+        backends=BackendsConfig(
+            geometry=options.geometry,
+            grounding=options.grounding,
+            segmentation=options.segmentation,
+            scorer=options.scorer,
+            planner=options.planner,
+            options={
+                "geometry": {
+                    "seed": options.seed,
+                    "objects": objects,
+                    "noise": emulation_noise(options.geometry_noise),
+                }
+                if options.geometry == "emulated"
+                else {},
+                "grounding": {"objects": objects} if options.grounding == "oracle" else {},
+                "scorer": {
+                    **({"seed": options.seed} if options.scorer == "random" else {}),
+                    **(options.scorer_options or {}),
+                },
             },
-        },
+        ),
+        scale=ScaleConfig(source=options.scale),
+        nbv=NBVConfig(
+            budget=options.nbv if options.mode == "mv" else 0,
+            candidate_truth=options.candidate_truth,
+        ),
+        fusion=ViewFusionConfig(mode=options.fusion, refine=options.fusion_refine),
+        grasp=GraspConfig(planner_input=options.planner_input),
     )
 
 

@@ -62,7 +62,7 @@ def measure_scene(
         target, "none", 0.5, index, camera=CameraConfig(width=width, height=height),
         textured=textured,
     )  # fmt: skip
-    baseline = PipelineConfig().stereo_baseline_m
+    baseline = PipelineConfig().perception.stereo_baseline_m
     first, second = _stereo_pair(scene.robot, baseline)
     images = [first.rgb, second.rgb]
     hints = ReconstructionHints(

@@ -356,7 +356,7 @@ class MVSGeometry:
 
     name = "mvs"
     # The pipeline reads this: one image gives nothing to triangulate, so the initial view is
-    # captured as a stereo pair (PipelineConfig.stereo_baseline_m).
+    # captured as a stereo pair (PerceptionConfig.stereo_baseline_m).
     requires_baseline = True
 
     def __init__(self, config: MVSConfig | None = None, *, cache_size: int = 32) -> None:

@@ -76,7 +76,13 @@ def real_command(
 
     from graspview.cell import CellConfigError, load_cell
     from graspview.episode import EpisodeStatus
-    from graspview.pipeline import GraspView, PipelineConfig
+    from graspview.pipeline import (
+        BackendsConfig,
+        GraspView,
+        NBVConfig,
+        PipelineConfig,
+        ScaleConfig,
+    )
 
     console = Console(stderr=True, quiet=quiet)
     errors = Console(stderr=True, soft_wrap=True)  # errors are printed even with --quiet
@@ -100,16 +106,17 @@ def real_command(
                 _check_real_backend(stage, name)  # refuses simulator-only backends
         config = PipelineConfig(
             mode=mode,
-            nbv_budget=nbv if mode == "mv" else 0,
-            geometry=geometry,
-            grounding=grounding,
-            segmentation=segmentation,
-            scorer=scorer,
-            planner=planner,
-            scale=scale,
-            table_height_base=cfg.workspace.table_z,
             seed=seed,
-            backend_options=backend_options or {},
+            backends=BackendsConfig(
+                geometry=geometry,
+                grounding=grounding,
+                segmentation=segmentation,
+                scorer=scorer,
+                planner=planner,
+                options=backend_options or {},
+            ),
+            scale=ScaleConfig(source=scale, table_height_base=cfg.workspace.table_z),
+            nbv=NBVConfig(budget=nbv if mode == "mv" else 0),
         )
     except (CellConfigError, GraspViewError, ValueError) as exc:
         errors.print(f"[red]error[/red]: {escape(str(exc))}")
@@ -123,7 +130,7 @@ def real_command(
         built = {
             stage: injected[stage]
             if stage in injected
-            else registry.build(stage, name, **config.backend_options.get(stage, {}))
+            else registry.build(stage, name, **config.backends.options.get(stage, {}))
             for stage, name in stages.items()
         }
     except (GraspViewError, ImportError, OSError, ValueError) as exc:

@@ -1,51 +1,32 @@
-"""The GraspView episode: single view (SV), multi-view with an NBV budget (MV), the RGB-D baseline.
+"""One episode's state and stages: capture, ground and segment, reconstruct and fuse, the NBV
+loop, the grasp view, planning and execution (the paper's METHOD; see :mod:`graspview.pipeline`).
 
-``GraspView(config).run(robot, query)`` follows the paper's METHOD section:
-
-1. capture the initial wrist view, ground the query, segment the target;
-2. reconstruct the view (up to scale), give it a metric scale, extract the object cloud and its
-   centroid in the base frame;
-3. NBV loop (``mv``): conical candidates around the centroid -> feasibility (IK, limits, collision,
-   through the robot) -> render every feasible candidate from the coloured cloud -> score -> move to
-   the best -> capture -> multi-view reconstruction with the best view first -> fused masks ->
-   object cloud -> metric alignment from the robot's motion; stop early when no candidate is
-   expected to show more than the current view;
-4. re-score the traversed views with visibility-first weights (S') to pick the grasp view, plan
-   grasps in that camera's frame, post-process to base-frame TCP poses and execute with fallbacks;
-   when every grasp fails and NBV budget remains, re-enter the NBV loop once.
-
-``rgbd`` is the paper's baseline: one view, depth from the robot's depth sensor model, the same
-object extraction, planning and execution.
-
-An episode never raises: every failure becomes an :class:`~graspview.episode.EpisodeResult` with a
-status and a human reason. No motion is commanded that the robot has not checked first.
+The maths lives below (alignment, pointcloud, active, grasping); this module orders the stages,
+times them, records what happened and turns every failure into a status.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from dataclasses import asdict, dataclass, replace
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from graspview import registry
 from graspview.active.candidates import conical_candidates
 from graspview.active.nbv import NoFeasibleViewError, select_next_best_view
 from graspview.alignment import (
-    SCALE_SOURCES,
     ScaleError,
     pose_errors,
     predict_base_cam,
     scale_for_reconstruction,
     table_plane_scale,
 )
-from graspview.alignment.refine import RefineConfig
-from graspview.alignment.view_fusion import FUSION_MODES, PoseCheck, SceneFusion, fuse_scene
+from graspview.alignment.view_fusion import SceneFusion, fuse_scene
 from graspview.episode import (
     AttemptRecord,
     CandidateImage,
@@ -57,7 +38,6 @@ from graspview.episode import (
     ViewRecord,
     ranked_grasp,
 )
-from graspview.errors import GraspViewError
 from graspview.geometry.se3 import inv_pose, transform_points
 from graspview.hardware.gripper import SupportPlane, points_in_gripper, support_band
 from graspview.perception.base import (
@@ -67,123 +47,42 @@ from graspview.perception.base import (
     Reconstruction,
     ReconstructionFailedError,
     ReconstructionHints,
-    ScoreWeights,
     ScoringContext,
     TargetNotFound,
 )
-from graspview.pointcloud.extract import ExtractionConfig, extract_target
-from graspview.pointcloud.fusion import FusionConfig, FusionError
+from graspview.pipeline.checks import (
+    STAGE_FAILURES,
+    EpisodeFailure,
+    attempt_summary,
+    check_mask,
+    check_observation,
+    checked_view_target,
+    failed_stage,
+    reason_summary,
+)
+from graspview.pipeline.config import PipelineConfig
+from graspview.pointcloud.extract import extract_target
+from graspview.pointcloud.fusion import FusionError
 from graspview.robots.base import Observation, Robot
 from graspview.timing import StageTimer
 
 log = logging.getLogger(__name__)
 
-MODES = ("mv", "sv", "rgbd")
-PLANNER_INPUTS = ("perceived", "truth")
 
+class System(Protocol):
+    """What an episode reads from the configured system (:class:`~graspview.pipeline.GraspView`)."""
 
-@dataclass(frozen=True)
-class PipelineConfig:
-    """Everything an episode needs to know. Backends are registry names (``graspview backends``).
+    config: PipelineConfig
+    grounder: Any
+    segmenter: Any
+    reconstructor: Any
+    scorer: Any
+    planner: Any
+    truth_visible_fraction: Callable[[NDArray[np.float64]], float] | None
+    truth_clouds: Callable[[], tuple[NDArray[np.float64], NDArray[np.float64]]] | None
+    progress: Callable[[str], None]
 
-    Angles in degrees, distances in metres. ``scale``: ``auto`` uses the robot's motion in ``mv``
-    (the paper's online metric alignment) and the known table plane in ``sv``; ``fixed`` keeps
-    lambda = 1 (the paper's "w/o align" ablation). ``table_height_base``: the table top's z in the
-    base frame, known from the cell (kinematics), used by the ``table_plane`` scale source.
-    """
-
-    mode: str = "mv"
-    nbv_budget: int = 2
-    geometry: str = "emulated"
-    grounding: str = "oracle"
-    segmentation: str = "oracle"
-    scorer: str = "heuristic"
-    planner: str = "antipodal"
-    scale: str = "auto"
-    table_height_base: float | None = 0.0
-    alpha_max_deg: float = 35.0
-    n_alpha: int = 3
-    n_beta: int = 8
-    weights: ScoreWeights = field(default_factory=ScoreWeights)
-    # S' for the grasp view: complete visibility first, occlusion penalised (the paper's S').
-    regrasp_weights: ScoreWeights = field(
-        default_factory=lambda: ScoreWeights(w_vis=1.0, w_grasp=0.25, w_occl=1.0)
-    )
-    early_stop_min_gain: float = 0.02  # stop when no candidate beats the current view by this
-    # Geometry that triangulates from posed views (``mvs``) cannot start from one image: the
-    # initial observation becomes a stereo pair, the wrist moved this far along the camera's x
-    # (or -x, y, -y when infeasible). A documented deviation from the paper, labelled in results.
-    stereo_baseline_m: float = 0.05
-    revisit_distance_m: float = 0.03  # candidates this close to a captured view add nothing
-    # Keep a view's points whose confidence is at least this fraction of that view's 90th
-    # percentile: flying pixels at depth edges otherwise wall the target in and every grasp
-    # "collides", while a plain percentile cut would also drop whole surfaces the model is merely
-    # less sure of (the translucent bottle).
-    min_relative_confidence: float = 0.3
-    # When the target has fewer than min_object_points confident points (a sliver behind an
-    # occluder is all depth edge), its own pixels are taken down to this relative confidence, so
-    # the NBV loop has a target to look at; the extraction chain still cleans them.
-    fallback_target_confidence: float = 0.05
-    min_object_points: int = 30
-    # How the views become one cloud (graspview.alignment.view_fusion): ``kinematic`` places each
-    # view's metric depth with the robot's camera pose and fuses them into one surface (a TSDF);
-    # ``model`` stacks the model's point maps in its own predicted frame (the paper's fusion).
-    fusion: str = "kinematic"
-    # kinematic: a capped ICP of each view against the best view. Off by default: it absorbs
-    # hand-eye and depth-scale residuals relative to the best view, but the best view's own depth
-    # error is as large as the others', so in simulation (exact kinematics) it made the views no
-    # more accurate against the truth (README, the ladder's refinement rung) and costs ~0.2 s.
-    fusion_refine: bool = False
-    fusion_config: FusionConfig = field(default_factory=FusionConfig)
-    refine_config: RefineConfig = field(default_factory=RefineConfig)
-    pose_check: PoseCheck = field(default_factory=PoseCheck)
-    extraction: ExtractionConfig = field(default_factory=ExtractionConfig)
-    # ``truth`` (sim only, the ladder benchmark's privileged rung): the planner is given the
-    # target's true complete surface and the true scene instead of the perceived clouds.
-    planner_input: str = "perceived"
-    # Sim only: measure every feasible candidate's true visible fraction for the report (about a
-    # tenth of an episode's time); benchmarks switch it off, captured views are always measured.
-    candidate_truth: bool = True
-
-    max_grasp_attempts: int = 5
-    pregrasp_offset_m: float = 0.10
-    reenter_nbv_on_failure: bool = True
-    render_radius: int = 1
-    seed: int = 0
-    backend_options: dict[str, dict[str, Any]] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.scale not in SCALE_SOURCES:
-            raise ValueError(f"scale must be one of {SCALE_SOURCES}, got {self.scale!r}")
-        if self.fusion not in FUSION_MODES:
-            raise ValueError(f"fusion must be one of {FUSION_MODES}, got {self.fusion!r}")
-        if self.planner_input not in PLANNER_INPUTS:
-            raise ValueError(
-                f"planner_input must be one of {PLANNER_INPUTS}, got {self.planner_input!r}"
-            )
-        if self.nbv_budget < 0:
-            raise ValueError(f"nbv_budget must be >= 0, got {self.nbv_budget}")
-        if self.mode == "mv" and self.nbv_budget < 1:
-            raise ValueError("mode 'mv' needs nbv_budget >= 1 (use mode 'sv' for no NBV)")
-        if not 0.0 < self.alpha_max_deg <= 90.0:
-            raise ValueError(f"alpha_max_deg must be in (0, 90], got {self.alpha_max_deg}")
-        if not 0.0 < self.stereo_baseline_m <= 0.3:
-            raise ValueError(f"stereo_baseline_m must be in (0, 0.3], got {self.stereo_baseline_m}")
-
-    @property
-    def effective_budget(self) -> int:
-        return self.nbv_budget if self.mode == "mv" else 0
-
-
-class EpisodeFailure(GraspViewError):
-    """Raised inside an episode to end it with a status; caught by :meth:`GraspView.run`."""
-
-    def __init__(self, status: EpisodeStatus, reason: str) -> None:
-        super().__init__(reason)
-        self.status = status
-        self.reason = reason
+    def backend_labels(self) -> Mapping[str, str]: ...
 
 
 @dataclass
@@ -209,82 +108,20 @@ class _Fused:
     support: SupportPlane | None = None  # the plane the target stands on (base frame)
 
 
-ProgressFn = Callable[[str], None]
+@dataclass(frozen=True)
+class _ViewBatch:
+    """The captures one reconstruction takes, in its order (the anchor view first)."""
+
+    order: list[int]  # capture indices
+    images: list[NDArray[np.uint8]]
+    hints: ReconstructionHints
+    T_base_cams: NDArray[np.float64]
 
 
-class GraspView:
-    """One configured system. ``run`` executes one episode on a robot; it never raises."""
-
-    def __init__(
-        self,
-        config: PipelineConfig | None = None,
-        *,
-        grounder: Any = None,
-        segmenter: Any = None,
-        reconstructor: Any = None,
-        scorer: Any = None,
-        planner: Any = None,
-        truth_visible_fraction: Callable[[NDArray[np.float64]], float] | None = None,
-        truth_clouds: Callable[[], tuple[NDArray[np.float64], NDArray[np.float64]]] | None = None,
-        progress: ProgressFn | None = None,
-    ) -> None:
-        self.config = config or PipelineConfig()
-        cfg = self.config
-        self._labels: dict[str, str] = {}
-        self.grounder = self._backend("grounding", cfg.grounding, grounder)
-        self.segmenter = self._backend("segmentation", cfg.segmentation, segmenter)
-        if cfg.mode == "rgbd":
-            self.reconstructor = None
-            self.scorer = None
-            self._labels["geometry"] = "depth-sensor (d455-like)"
-        else:
-            self.reconstructor = self._backend("geometry", cfg.geometry, reconstructor)
-            self.scorer = self._backend("scorer", cfg.scorer, scorer)
-        self.planner = self._backend("planner", cfg.planner, planner)
-        if getattr(self.reconstructor, "requires_baseline", False):
-            self._labels["initial_view"] = (
-                f"stereo pair, {100 * cfg.stereo_baseline_m:g} cm wrist baseline "
-                "(deviation: the paper starts from a single view)"
-            )
-        self.truth_visible_fraction = truth_visible_fraction
-        if cfg.planner_input == "truth":
-            if truth_clouds is None:
-                raise ValueError("planner_input 'truth' needs the simulator's truth_clouds hook")
-            self._labels["planner_input"] = "truth (sim: the target's true surface, privileged)"
-        self.truth_clouds = truth_clouds
-        self.progress = progress or (lambda message: None)
-
-    def _backend(self, stage: str, name: str, given: Any) -> Any:
-        """The injected backend, or the registry's ``name``; records the label results carry."""
-        if given is not None:
-            self._labels[stage] = _label(given)
-            return given
-        self._labels[stage] = registry.spec(stage, name).label
-        return registry.build(stage, name, **self.config.backend_options.get(stage, {}))
-
-    def backend_labels(self) -> dict[str, str]:
-        """Stage -> backend label (e.g. ``oracle (sim)``), as written in every result."""
-        return dict(self._labels)
-
-    def run(
-        self, robot: Robot, query: str, *, scene: dict[str, Any] | None = None
-    ) -> EpisodeResult:
-        """One episode. Returns a result; the matching arrays are in ``self.last_artifacts``."""
-        episode = _Episode(self, robot, query, scene or {})
-        result = episode.run()
-        self.last_artifacts = episode.artifacts()
-        return result
-
-
-def _label(backend: Any) -> str:
-    name = getattr(backend, "name", None) or type(backend).__name__
-    return str(name)
-
-
-class _Episode:
+class Episode:
     """The state of one episode; methods are the pipeline's stages."""
 
-    def __init__(self, system: GraspView, robot: Robot, query: str, scene: dict[str, Any]) -> None:
+    def __init__(self, system: System, robot: Robot, query: str, scene: dict[str, Any]) -> None:
         self.system = system
         self.cfg = system.config
         self.robot = robot
@@ -371,8 +208,8 @@ class _Episode:
             scene=self.scene,
             seed=self.cfg.seed,
             score_weights={
-                "S": asdict(self.cfg.weights),
-                "S'": asdict(self.cfg.regrasp_weights),
+                "S": asdict(self.cfg.nbv.weights),
+                "S'": asdict(self.cfg.nbv.regrasp_weights),
             },
         )
 
@@ -488,7 +325,7 @@ class _Episode:
         partner of the initial view, for geometry that triangulates (``requires_baseline``)."""
         from graspview.geometry.se3 import make_pose
 
-        baseline = self.cfg.stereo_baseline_m
+        baseline = self.cfg.perception.stereo_baseline_m
         T0 = self.robot.T_base_cam()
         refusals = []
         for axis in ((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, -1.0, 0.0)):
@@ -509,7 +346,7 @@ class _Episode:
         raise EpisodeFailure(
             EpisodeStatus.RECONSTRUCTION_FAILED,
             f"no feasible {100 * baseline:g} cm stereo partner of the initial view "
-            f"({_reason_summary(refusals)})",
+            f"({reason_summary(refusals)})",
         )
 
     # --- RGB-only: SV and MV --------------------------------------------------------------------
@@ -538,7 +375,7 @@ class _Episode:
                 EpisodeStatus.NO_GRASP,
             )
             if (
-                cfg.reenter_nbv_on_failure
+                cfg.nbv.reenter_on_failure
                 and retryable
                 and not reentered
                 and self._nbv_count() < budget
@@ -571,64 +408,110 @@ class _Episode:
         ``force`` (re-entry after failed grasps) moves to the best candidate even when it is not
         expected to beat the current view: what was seen from here was not enough.
         """
-        cfg = self.cfg
         fused = self.fused
         assert fused is not None  # set by _reconstruct before any NBV step
         step = len(self.nbv_steps)
         current = self.robot.T_base_cam()
+        candidates, feasible, reasons = self._sample_candidates(step, current, fused)
+        if not feasible.any():
+            return self._no_feasible_candidate(step, candidates, reasons)
+        choice = self._score_candidates(step, candidates, feasible, current, fused)
+        n = len(candidates)
+        combined = choice.combined[:n]
+        best = int(np.nanargmax(np.where(feasible, combined, -np.inf)))
+        current_score = float(choice.combined[n])
+        records, images = self._candidate_records(candidates, feasible, reasons, choice, combined)
+        gain = float(combined[best]) - current_score
+        stop = gain < self.cfg.nbv.early_stop_min_gain and not force
+        chosen = None if stop else best
+        if chosen is not None:
+            images[chosen] = replace(images[chosen], chosen=True)
+        self.nbv_steps.append(NBVStep(step, tuple(records), chosen))
+        self.candidate_images.append(tuple(images))
+        if stop:
+            self.say(
+                f"NBV {step + 1}: no candidate beats the current view (gain {gain:+.3f}): stopping"
+            )
+            return False
+        self.say(f"NBV {step + 1}: moving to candidate {best} (S={combined[best]:.3f})")
+        return self._move_to_view(checked_view_target(candidates, feasible, combined, best), best)
+
+    def _sample_candidates(
+        self, step: int, current: NDArray[np.float64], fused: _Fused
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_], list[str]]:
+        """The conical candidates around the target, and which of them the robot can reach."""
+        nbv = self.cfg.nbv
         self.say(f"NBV {step + 1}: sampling candidates")
         with self.timed("candidates"):
             candidates = conical_candidates(
-                current, fused.center_base, math.radians(cfg.alpha_max_deg), cfg.n_alpha, cfg.n_beta
+                current, fused.center_base, math.radians(nbv.alpha_max_deg), nbv.n_alpha, nbv.n_beta
             )
         with self.timed("feasibility"):
             feasible, reasons = self._feasibility(candidates)
-        if not feasible.any():
-            self.nbv_steps.append(
-                NBVStep(
-                    step,
-                    tuple(
-                        CandidateRecord(T.tolist(), False, r) for T, r in zip(candidates, reasons)
-                    ),
-                    None,
-                )
+        return candidates, feasible, reasons
+
+    def _no_feasible_candidate(
+        self, step: int, candidates: NDArray[np.float64], reasons: list[str]
+    ) -> bool:
+        """Record a step whose candidates were all refused; without any NBV yet, end the episode."""
+        self.nbv_steps.append(
+            NBVStep(
+                step,
+                tuple(CandidateRecord(T.tolist(), False, r) for T, r in zip(candidates, reasons)),
+                None,
             )
-            if self._nbv_count() == 0 and step == 0:
-                raise EpisodeFailure(
-                    EpisodeStatus.NO_FEASIBLE_VIEW,
-                    f"none of the {len(candidates)} NBV candidates is feasible "
-                    f"({_reason_summary(reasons)})",
-                )
-            self.say("no feasible candidate: NBV loop ends")
-            return False
+        )
+        if self._nbv_count() == 0 and step == 0:
+            raise EpisodeFailure(
+                EpisodeStatus.NO_FEASIBLE_VIEW,
+                f"none of the {len(candidates)} NBV candidates is feasible "
+                f"({reason_summary(reasons)})",
+            )
+        self.say("no feasible candidate: NBV loop ends")
+        return False
+
+    def _score_candidates(
+        self,
+        step: int,
+        candidates: NDArray[np.float64],
+        feasible: NDArray[np.bool_],
+        current: NDArray[np.float64],
+        fused: _Fused,
+    ) -> Any:
+        """Render and score the feasible candidates; the current view is scored last, with them,
+        so the loop can stop when nothing beats it."""
         context = self._scoring_context(fused)
-        # The current view is scored with the candidates so the loop can stop when nothing beats it.
         poses = np.concatenate([candidates, current[None]], axis=0)
         feasible_all = np.concatenate([feasible, [True]])
         self.say(f"NBV {step + 1}: rendering and scoring {int(feasible.sum())} candidates")
         with self.timed("render_score"):
             try:
-                choice = select_next_best_view(
+                return select_next_best_view(
                     self.system.scorer,
                     poses,
                     context,
-                    weights=cfg.weights,
+                    weights=self.cfg.nbv.weights,
                     feasible=feasible_all,
-                    radius=cfg.render_radius,
+                    radius=self.cfg.nbv.render_radius,
                 )
-            except NoFeasibleViewError as exc:  # pragma: no cover - guarded above
+            except NoFeasibleViewError as exc:  # pragma: no cover - guarded by the caller
                 raise EpisodeFailure(EpisodeStatus.NO_FEASIBLE_VIEW, str(exc)) from exc
-        n = len(candidates)
-        combined = choice.combined[:n]
-        best = int(np.nanargmax(np.where(feasible, combined, -np.inf)))
-        current_score = float(choice.combined[n])
+
+    def _candidate_records(
+        self,
+        candidates: NDArray[np.float64],
+        feasible: NDArray[np.bool_],
+        reasons: list[str],
+        choice: Any,
+        combined: NDArray[np.float64],
+    ) -> tuple[list[CandidateRecord], list[CandidateImage]]:
+        """What the result and the report keep of each candidate: scores, truth, rendering."""
         records = []
         images = []
-        for i in range(n):
+        for i in range(len(candidates)):
             s = choice.scores[i]
-            truth = (
-                self._true_visible(candidates[i]) if feasible[i] and cfg.candidate_truth else None
-            )
+            measure = feasible[i] and self.cfg.nbv.candidate_truth
+            truth = self._true_visible(candidates[i]) if measure else None
             records.append(
                 CandidateRecord(
                     T_base_cam=candidates[i].tolist(),
@@ -655,20 +538,10 @@ class _Episode:
                     chosen=False,
                 )
             )
-        gain = float(combined[best]) - current_score
-        stop = gain < cfg.early_stop_min_gain and not force
-        chosen = None if stop else best
-        if chosen is not None:
-            images[chosen] = replace(images[chosen], chosen=True)
-        self.nbv_steps.append(NBVStep(step, tuple(records), chosen))
-        self.candidate_images.append(tuple(images))
-        if stop:
-            self.say(
-                f"NBV {step + 1}: no candidate beats the current view (gain {gain:+.3f}): stopping"
-            )
-            return False
-        self.say(f"NBV {step + 1}: moving to candidate {best} (S={combined[best]:.3f})")
-        target_pose = checked_view_target(candidates, feasible, combined, best)
+        return records, images
+
+    def _move_to_view(self, target_pose: NDArray[np.float64], best: int) -> bool:
+        """Move to the chosen (checked) view, capture it and reconstruct all views again."""
         with self.timed("move"):
             motion = self.robot.move_camera_to(target_pose)
         if not motion.ok:
@@ -677,7 +550,8 @@ class _Episode:
             return False
         cap = self._capture("nbv")
         self._segment(cap, required=False)
-        self.say(f"NBV {step + 1}: multi-view reconstruction of {len(self.captures)} views")
+        step = len(self.nbv_steps)
+        self.say(f"NBV {step}: multi-view reconstruction of {len(self.captures)} views")
         self.fused = self._reconstruct(best_view=len(self.captures) - 1)
         return True
 
@@ -686,7 +560,10 @@ class _Episode:
         feasible = np.zeros(len(candidates), dtype=bool)
         reasons: list[str] = []
         for i, T in enumerate(candidates):
-            if np.min(np.linalg.norm(observed - T[:3, 3], axis=1)) < self.cfg.revisit_distance_m:
+            if (
+                np.min(np.linalg.norm(observed - T[:3, 3], axis=1))
+                < self.cfg.nbv.revisit_distance_m
+            ):
                 reasons.append("already observed from here")
                 continue
             check = self.robot.check_camera_pose(T)
@@ -697,7 +574,35 @@ class _Episode:
     # --- reconstruction, scale and the object cloud ---------------------------------------------
     def _reconstruct(self, best_view: int | None = None) -> _Fused:
         """Reconstruct every capture, best view first, and build the base-frame clouds."""
-        cfg = self.cfg
+        batch = self._view_batch(best_view)
+        recon = self._run_geometry(batch)
+        masks_grid = [
+            recon.mask_to_grid(
+                self.captures[i].mask.mask if self.captures[i].mask is not None else None
+            )
+            for i in batch.order
+        ]
+        scale, source = self._metric_scale(recon, batch, masks_grid)
+        if len(batch.order) > 1:
+            errs = pose_errors(
+                batch.T_base_cams, predict_base_cam(batch.T_base_cams[0], recon.T_cam_model, scale)
+            )
+            self.pose_errors = {
+                "rot_deg_median": float(errs.median_rot_deg),
+                "trans_m_median": float(errs.median_trans_m),
+            }
+        with self.timed("fusion"):
+            scene = self._fuse_views(recon, scale, batch, masks_grid)
+        self.fusion = scene.summary()
+        self.fusion["order"] = list(batch.order)
+        for r in scene.views:
+            if r.flagged:
+                self.say(f"view {batch.order[r.view]} flagged: {r.note}")
+        with self.timed("object_cloud"):
+            return self._object_cloud(scene, masks_grid, recon, scale, source)
+
+    def _view_batch(self, best_view: int | None) -> _ViewBatch:
+        """The captures in reconstruction order (the anchor first) with their poses and hints."""
         n = len(self.captures)
         anchor = 0 if best_view is None else best_view
         order = [anchor] + [i for i in range(n) if i != anchor]
@@ -708,55 +613,63 @@ class _Episode:
             T_base_cam=np.stack([o.T_base_cam for o in obs]),
             truth=truth,  # type: ignore[arg-type]
         )
-        images = [o.rgb for o in obs]
+        return _ViewBatch(
+            order=order,
+            images=[o.rgb for o in obs],
+            hints=hints,
+            T_base_cams=np.stack([o.T_base_cam for o in obs]),
+        )
+
+    def _run_geometry(self, batch: _ViewBatch) -> Reconstruction:
+        """The geometry backend on the batch's images, checked at the stage boundary."""
         with self.timed("reconstruction"):
             emulate = getattr(self.system.reconstructor, "emulate", None)
             if callable(emulate):  # the emulator also reports the true scale (sim-only truth)
-                emulated = emulate(images, hints)
+                emulated = emulate(batch.images, batch.hints)
                 recon = emulated.reconstruction
                 self.scale_true = float(emulated.scale_m_per_unit)
             else:
-                recon = self.system.reconstructor.reconstruct(images, hints)
-            recon = recon.validate()
-        T_base_cams = np.stack([o.T_base_cam for o in obs])
-        masks_grid = [
-            recon.mask_to_grid(
-                self.captures[i].mask.mask if self.captures[i].mask is not None else None
-            )
-            for i in order
-        ]
+                recon = self.system.reconstructor.reconstruct(batch.images, batch.hints)
+            return recon.validate()
+
+    def _metric_scale(
+        self,
+        recon: Reconstruction,
+        batch: _ViewBatch,
+        masks_grid: list[NDArray[np.bool_] | None],
+    ) -> tuple[float, str]:
+        """Lambda (model units to metres) and where it came from: the robot's motion or the
+        table plane (:func:`graspview.alignment.scale_for_reconstruction`)."""
+        cfg = self.cfg
+        T_base_cams = batch.T_base_cams
         with self.timed("scale"):
             try:
-                scale, source = scale_for_reconstruction(
+                return scale_for_reconstruction(
                     T_base_cams,
                     recon.T_cam_model,
                     is_metric=recon.is_metric,
-                    source=cfg.scale,
+                    source=cfg.scale.source,
                     table_plane=lambda: table_plane_scale(
                         recon.points_model[0],
                         recon.confidence[0],
                         T_base_cams[0],
-                        cfg.table_height_base,
+                        cfg.scale.table_height_base,
                         rng=self.rng,
                         exclude=masks_grid[0],
-                        min_relative_confidence=cfg.min_relative_confidence,
+                        min_relative_confidence=cfg.perception.min_relative_confidence,
                     ),
                 )
             except ScaleError as exc:
                 raise EpisodeFailure(EpisodeStatus.SCALE_FAILED, str(exc)) from exc
-        if len(order) > 1:
-            errs = pose_errors(
-                T_base_cams, predict_base_cam(T_base_cams[0], recon.T_cam_model, scale)
-            )
-            self.pose_errors = {
-                "rot_deg_median": float(errs.median_rot_deg),
-                "trans_m_median": float(errs.median_trans_m),
-            }
+
+    def _own_gripper_filter(
+        self, order: list[int]
+    ) -> Callable[[int, NDArray[np.float64]], NDArray[np.bool_]]:
+        """Which points of view ``s`` (in its own camera frame) are the wrist camera's own
+        fingers: dropped, or they linger as obstacles after the arm moves."""
         gripper_views = [self.captures[i].T_cam_tcp for i in order]
 
         def own_gripper(s: int, point_map_cam: NDArray[np.float64]) -> NDArray[np.bool_]:
-            # The wrist camera sees its own fingers: drop those points (in the view's own camera
-            # frame) or they linger as obstacles after the arm moves.
             T_cam_tcp = gripper_views[s]
             flat = point_map_cam.reshape(-1, 3)
             gone = np.zeros(len(flat), bool)
@@ -765,49 +678,58 @@ class _Episode:
                 gone[finite] = points_in_gripper(flat[finite], T_cam_tcp)
             return gone.reshape(point_map_cam.shape[:-1])
 
+        return own_gripper
+
+    def _fuse_views(
+        self,
+        recon: Reconstruction,
+        scale: float,
+        batch: _ViewBatch,
+        masks_grid: list[NDArray[np.bool_] | None],
+    ) -> SceneFusion:
+        """One scene cloud from all views; when too few target points are confident, again with
+        the target's own pixels taken down to the fallback confidence."""
+        cfg = self.cfg
+        perception = cfg.perception
+        own_gripper = self._own_gripper_filter(batch.order)
+
         def fuse(target_confidence: float | None) -> SceneFusion:
             previous = self.fused
             try:
                 return fuse_scene(
                     recon,
                     scale,
-                    T_base_cams,
-                    images,
+                    batch.T_base_cams,
+                    batch.images,
                     masks_grid,
-                    mode=cfg.fusion,
-                    refine=cfg.fusion_refine,
-                    min_relative_confidence=cfg.min_relative_confidence,
+                    mode=cfg.fusion.mode,
+                    refine=cfg.fusion.refine,
+                    min_relative_confidence=perception.min_relative_confidence,
                     target_min_relative_confidence=target_confidence,
                     drop=own_gripper,
                     roi_center_base=None if previous is None else previous.center_base,
-                    fusion_config=cfg.fusion_config,
-                    refine_config=cfg.refine_config,
-                    pose_check=cfg.pose_check,
+                    fusion_config=cfg.fusion.tsdf,
+                    refine_config=cfg.fusion.refinement,
+                    pose_check=cfg.fusion.pose_check,
                 )
             except FusionError as exc:
                 raise EpisodeFailure(
                     EpisodeStatus.RECONSTRUCTION_FAILED, f"fusing the views: {exc}"
                 ) from exc
 
-        with self.timed("fusion"):
-            scene = fuse(None)
-            if (
-                int(scene.target.sum()) < cfg.min_object_points
-                and cfg.fallback_target_confidence < cfg.min_relative_confidence
-            ):
-                scene = fuse(cfg.fallback_target_confidence)
-                if int(scene.target.sum()) >= cfg.min_object_points:
-                    self.say(
-                        "too few confident target points: using the target's low-confidence "
-                        f"pixels (>= {cfg.fallback_target_confidence:g} of the view's confidence)"
-                    )
-        self.fusion = scene.summary()
-        self.fusion["order"] = list(order)
-        for r in scene.views:
-            if r.flagged:
-                self.say(f"view {order[r.view]} flagged: {r.note}")
-        with self.timed("object_cloud"):
-            return self._object_cloud(scene, masks_grid, recon, scale, source)
+        scene = fuse(None)
+        fallback = perception.fallback_target_confidence
+        if (
+            int(scene.target.sum()) < perception.min_object_points
+            and fallback < perception.min_relative_confidence
+        ):
+            scene = fuse(fallback)
+            if int(scene.target.sum()) >= perception.min_object_points:
+                self.say(
+                    "too few confident target points: using the target's low-confidence "
+                    f"pixels (>= {fallback:g} of the view's confidence)"
+                )
+        return scene
 
     def _object_cloud(
         self,
@@ -819,9 +741,9 @@ class _Episode:
     ) -> _Fused:
         cfg = self.cfg
         points_base, masked = scene.points_base, scene.target
-        if masked.sum() < cfg.min_object_points:
+        if masked.sum() < cfg.perception.min_object_points:
             mask_px = sum(int(m.sum()) for m in masks_grid if m is not None)
-            if recon.is_metric and mask_px >= cfg.min_object_points:
+            if recon.is_metric and mask_px >= cfg.perception.min_object_points:
                 # Posed stereo leaves unmatched pixels empty: the target was segmented but has
                 # (almost) no confident depth, e.g. a textureless surface.
                 raise EpisodeFailure(
@@ -834,7 +756,7 @@ class _Episode:
                 f"only {int(masked.sum())} reconstructed points fall inside the target mask",
             )
         kept, support = self._extract_target(points_base, masked)
-        if len(kept) < cfg.min_object_points:
+        if len(kept) < cfg.perception.min_object_points:
             raise EpisodeFailure(
                 EpisodeStatus.NO_GRASP,
                 f"object extraction kept {len(kept)} of {int(masked.sum())} target "
@@ -882,9 +804,9 @@ class _Episode:
                 self.system.scorer,
                 poses,
                 context,
-                weights=self.cfg.regrasp_weights,
+                weights=self.cfg.nbv.regrasp_weights,
                 feasible=np.ones(len(poses), bool),
-                radius=self.cfg.render_radius,
+                radius=self.cfg.nbv.render_radius,
             )
         self.regrasp_scores = {i: float(s) for i, s in enumerate(choice.combined)}
         return int(choice.index)
@@ -902,7 +824,7 @@ class _Episode:
             if not motion.ok:
                 self.say(f"could not return to the grasp view: {motion.reason}; grasping from here")
                 T_base_cam = self.robot.T_base_cam()
-        if self.cfg.planner_input == "truth" and self.system.truth_clouds is not None:
+        if self.cfg.grasp.planner_input == "truth" and self.system.truth_clouds is not None:
             # The ladder's privileged rung: the planner sees the true scene (sim only).
             object_points, scene_points = self.system.truth_clouds()
             publish = getattr(self.robot, "set_scene_cloud", None)
@@ -944,9 +866,10 @@ class _Episode:
             ranked = postprocess(grasps, T_base_cam, self.robot.T_base_tcp())
         if len(ranked) == 0:
             return EpisodeStatus.NO_GRASP, f"no grasp survived post-processing: {ranked.reason}"
-        self.say(f"executing up to {self.cfg.max_grasp_attempts} of {len(ranked)} ranked grasps")
+        self.say(f"executing up to {self.cfg.grasp.max_attempts} of {len(ranked)} ranked grasps")
         exec_cfg = ExecutionConfig(
-            pregrasp_offset=self.cfg.pregrasp_offset_m, max_attempts=self.cfg.max_grasp_attempts
+            pregrasp_offset=self.cfg.grasp.pregrasp_offset_m,
+            max_attempts=self.cfg.grasp.max_attempts,
         )
         with self.timed("execute"):
             outcome = execute_grasps(
@@ -975,7 +898,7 @@ class _Episode:
             self.chosen = top
         moved = any(a.moved for a in outcome.attempts)
         status = EpisodeStatus.GRASP_FAILED if moved else EpisodeStatus.NO_FEASIBLE_GRASP
-        return status, f"{outcome.reason} ({_attempt_summary(outcome.attempts)})"
+        return status, f"{outcome.reason} ({attempt_summary(outcome.attempts)})"
 
     # --- RGB-D baseline --------------------------------------------------------------------------
     def _run_rgbd(self) -> tuple[EpisodeStatus, str]:
@@ -995,7 +918,7 @@ class _Episode:
         depth = np.asarray(obs.depth, dtype=np.float64)
         valid = np.isfinite(depth) & (depth > 0)
         on_target = mask.mask & valid
-        if on_target.sum() < cfg.min_object_points:
+        if on_target.sum() < cfg.perception.min_object_points:
             frac = float(on_target.sum()) / max(1, mask.area)
             raise EpisodeFailure(
                 EpisodeStatus.NO_VALID_DEPTH,
@@ -1012,7 +935,7 @@ class _Episode:
             target_px = mask.mask[valid]
             points_base = transform_points(obs.T_base_cam, points_cam)
             kept, support = self._extract_target(points_base, target_px)
-        if len(kept) < cfg.min_object_points:
+        if len(kept) < cfg.perception.min_object_points:
             raise EpisodeFailure(
                 EpisodeStatus.NO_VALID_DEPTH,
                 f"object extraction kept {len(kept)} depth points of the target",
@@ -1025,107 +948,3 @@ class _Episode:
         )
         self.grasp_view = 0
         return self._plan_and_execute(obs.T_base_cam, obj, points_base, support)
-
-
-def _reason_summary(reasons: Sequence[str]) -> str:
-    from collections import Counter
-
-    counts = Counter(r.split(":")[0] for r in reasons)
-    return ", ".join(f"{k}: {v}" for k, v in counts.most_common())
-
-
-def _attempt_summary(attempts: Sequence[Any]) -> str:
-    from collections import Counter
-
-    counts = Counter(a.reason.value for a in attempts)
-    return ", ".join(f"{k} x{v}" for k, v in counts.most_common()) or "no attempt"
-
-
-# --- checks at the stage boundaries ---------------------------------------------------------------
-#: Stage (as timed) -> the status an exception leaving it ends the episode with, and the backend.
-STAGE_FAILURES: dict[str, tuple[EpisodeStatus, str]] = {
-    "reconstruction": (EpisodeStatus.RECONSTRUCTION_FAILED, "geometry"),
-    "grounding": (EpisodeStatus.SEGMENTATION_FAILED, "grounding"),
-    "segmentation": (EpisodeStatus.SEGMENTATION_FAILED, "segmentation"),
-    "render_score": (EpisodeStatus.SCORING_FAILED, "scorer"),
-    "regrasp_score": (EpisodeStatus.SCORING_FAILED, "scorer"),
-    "plan": (EpisodeStatus.PLANNING_FAILED, "planner"),
-    "postprocess": (EpisodeStatus.PLANNING_FAILED, "planner"),
-}
-
-
-def failed_stage(
-    exc: BaseException, stage_errors: Sequence[tuple[BaseException, str]]
-) -> str | None:
-    """The innermost timed stage ``exc`` (or an exception it was raised from) left, if any."""
-    chain: list[BaseException] = []
-    e: BaseException | None = exc
-    while e is not None and e not in chain:
-        chain.append(e)
-        e = e.__cause__ or e.__context__
-    for candidate in chain:
-        for err, stage in stage_errors:  # innermost first: appended as the exception unwinds
-            if err is candidate:
-                return stage
-    return None
-
-
-def check_observation(obs: Observation) -> None:
-    """Refuse a capture whose image, intrinsics or pose cannot be used (a robot or camera fault:
-    a NaN pose would place every point at NaN and every motion nowhere)."""
-    from graspview.geometry.se3 import is_rigid
-    from graspview.perception.base import check_image
-
-    check_image(obs.rgb, "the captured image")
-    K = np.asarray(obs.K, dtype=np.float64)
-    T = np.asarray(obs.T_base_cam, dtype=np.float64)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
-        raise EpisodeFailure(
-            EpisodeStatus.INVALID_INPUT, f"the robot's camera intrinsics are not a finite 3x3: {K}"
-        )
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)) or not is_rigid(T, tol=1e-5):
-        raise EpisodeFailure(
-            EpisodeStatus.INVALID_INPUT,
-            f"the robot reported a camera pose that is not a finite rigid transform: {T.tolist()}",
-        )
-
-
-def check_mask(mask: Any, hw: tuple[int, int], backend: str) -> None:
-    """:func:`graspview.perception.base.check_mask`, ending the episode as segmentation_failed."""
-    from graspview.perception.base import MaskOutputError
-    from graspview.perception.base import check_mask as check_mask_output
-
-    try:
-        check_mask_output(mask, hw, backend)
-    except MaskOutputError as exc:
-        raise EpisodeFailure(EpisodeStatus.SEGMENTATION_FAILED, str(exc)) from exc
-
-
-def checked_view_target(
-    candidates: NDArray[np.float64],
-    feasible: NDArray[np.bool_],
-    combined: NDArray[np.float64],
-    index: int,
-) -> NDArray[np.float64]:
-    """The pose of the chosen NBV candidate, after checking that the feasibility mask accepted it
-    and its score is finite. The last check before a motion command: whatever chose ``index``,
-    no motion is ever built from a view the feasibility check rejected."""
-    i = int(index)
-    if not (0 <= i < len(candidates)) or not bool(feasible[i]):
-        raise EpisodeFailure(
-            EpisodeStatus.ERROR,
-            f"internal error: candidate {i} was chosen although the feasibility check rejected "
-            "it; no motion was commanded",
-        )
-    if not np.isfinite(combined[i]):
-        raise EpisodeFailure(
-            EpisodeStatus.SCORING_FAILED,
-            f"candidate {i} was chosen with a non-finite score ({combined[i]}); no motion was "
-            "commanded",
-        )
-    T = np.asarray(candidates[i], dtype=np.float64)
-    if not np.all(np.isfinite(T)):
-        raise EpisodeFailure(
-            EpisodeStatus.ERROR, f"internal error: candidate {i}'s pose is not finite; no motion"
-        )
-    return T
