@@ -476,7 +476,7 @@ def _damage(root: Path, damage: tuple[str, str, Any]) -> None:
 @SIZES
 def test_fuzz_recordings(examples: int, small_recording: Path) -> None:
     from graspview.recording.format import Recording
-    from graspview.recording.replay import ReplayRobot
+    from graspview.recording.replay_robot import ReplayRobot
 
     def load(root: Path) -> None:
         rec = Recording.open(root)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from graspview.commands.replay import replay_command
 from graspview.recording import (
     SCHEMA_VERSION,
     Recording,
@@ -21,7 +22,7 @@ from graspview.recording import (
     summary_text,
 )
 from graspview.recording.format import from_json_value, to_json_value
-from graspview.recording.replay import KINEMATICS_LABEL, replay_command
+from graspview.recording.replay_robot import KINEMATICS_LABEL
 from graspview.robots.base import MotionStatus
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -183,7 +184,7 @@ def test_recording_never_clears_a_folder_that_is_not_a_recording(tmp_path: Path)
 
 
 def test_a_cut_short_recording_still_opens(recorded, tmp_path: Path) -> None:
-    from graspview.recording.replay import recorded_backend
+    from graspview.recording.recorded_backends import recorded_backend
 
     root = _copy(recorded, tmp_path)
     manifest = json.loads((root / "manifest.json").read_text())

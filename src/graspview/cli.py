@@ -533,7 +533,7 @@ def replay(
     quiet: Annotated[bool, typer.Option(help="Print nothing.")] = False,
 ) -> None:
     """Re-run a recorded episode's perception and planning offline; report what changed."""
-    from graspview.recording.replay import replay_command
+    from graspview.commands.replay import replay_command
 
     raise typer.Exit(
         replay_command(
