@@ -328,7 +328,7 @@ class EpisodeRecorder:
             "query": query,
             "scene": plain_json(scene or {}),
             "config": _redact_secrets(to_json_value(config)),
-            "backends": {stage: getattr(config, stage) for stage in STAGE_ATTRIBUTES},
+            "backends": {stage: getattr(config.backends, stage) for stage in STAGE_ATTRIBUTES},
             "backend_labels": system.backend_labels(),
             "backend_attributes": {
                 stage: {

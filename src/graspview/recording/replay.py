@@ -38,7 +38,7 @@ class ReplayOutcome:
 def _scene_objects(recording: Recording, config: Any) -> Any:
     """The scene's object records (name, kind, colour, transparent) for sim backends."""
     for stage in ("geometry", "grounding"):
-        objects = config.backend_options.get(stage, {}).get("objects")
+        objects = config.backends.options.get(stage, {}).get("objects")
         if objects:
             return objects
     from types import SimpleNamespace
@@ -116,12 +116,12 @@ def _choose_backends(
     rec: Recording, config: Any, wanted: dict[str, str | None], notes: list[str]
 ) -> _BackendChoice:
     """Each stage's backend: the recorded one, a ``recorded`` one injected, or a new one."""
-    options = {k: dict(v) for k, v in config.backend_options.items()}
+    options = {k: dict(v) for k, v in config.backends.options.items()}
     injected: dict[str, Any] = {}
     names: dict[str, str] = {}
     recorded_labels = rec.manifest.get("backend_labels", {})
     for stage, name in wanted.items():
-        recorded_name = getattr(config, stage)
+        recorded_name = getattr(config.backends, stage)
         if name is None or name == recorded_name:
             names[stage] = recorded_name
             if not (config.mode == "rgbd" and stage in ("geometry", "scorer")):  # not built
@@ -168,7 +168,7 @@ def _plan_replay(
     for stage, kwargs in (backend_options or {}).items():
         options[stage] = dict(kwargs)
     _drop_unserialisable(options, notes)
-    config = replace(config, **choice.names, backend_options=options)
+    config = replace(config, backends=replace(config.backends, **choice.names, options=options))
     _note_provenance(rec, notes)
     return _ReplayPlan(config, choice.injected, notes)
 
