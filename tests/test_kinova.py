@@ -26,9 +26,9 @@ import pytest
 from graspview.cell import load_cell
 from graspview.geometry.se3 import inv_pose, make_pose, rot_x, rotation_angle
 from graspview.robots.base import MotionStatus, Robot
-from graspview.robots.kinova import (
-    Gen3Kinematics,
-    KinovaRobot,
+from graspview.robots.kinematics import Gen3Kinematics
+from graspview.robots.kinova import KinovaRobot
+from graspview.robots.kortex import (
     KortexSession,
     kortex_deg_to_rad,
     kortex_euler_to_matrix,
@@ -382,7 +382,7 @@ def test_missing_kortex_api_names_the_wheel():
     if importlib.util.find_spec("kortex_api") is not None:
         pytest.skip("kortex_api is installed here")
     from graspview.errors import MissingExtraError
-    from graspview.robots.kinova import import_kortex
+    from graspview.robots.kortex import import_kortex
 
     with pytest.raises(MissingExtraError, match=r"not on PyPI.*wheel.*Kinovarobotics/kortex"):
         import_kortex()

@@ -655,7 +655,7 @@ def run_graspview(
 
 def _touches_table(world: Any, name: str) -> bool:
     """Whether object ``name`` is in contact with the table now (the last step's contacts)."""
-    from graspview.sim.world import TABLE_GEOM
+    from graspview.hardware.table import TABLE_GEOM
 
     d, m = world.data, world.model
     table = m.geom(TABLE_GEOM).id

@@ -72,8 +72,8 @@ def board_adder(
     def add(spec: mujoco.MjSpec) -> None:
         import mujoco
 
+        from graspview.hardware.gen3 import _quat_from_matrix
         from graspview.sim.types import GROUP_STATIC
-        from graspview.sim.world import _quat_from_matrix
 
         img = board.image(placement.pixels_per_m, margin_m=placement.margin_m)
         h_px, w_px = img.shape
@@ -191,7 +191,7 @@ class EncoderNoiseRobot:
 
     def T_base_ee(self) -> FloatArray:
         from graspview.geometry.se3 import inv_pose
-        from graspview.sim.world import T_EE_TCP
+        from graspview.hardware.gen3 import T_EE_TCP
 
         return np.asarray(
             self._robot.fk(self.joint_positions(), "tcp") @ inv_pose(T_EE_TCP), dtype=np.float64

@@ -5,7 +5,7 @@ gripper frame to the gripper's TCP with one constant; pick, of the two orientati
 gripper reaches the same grasp with (180 degrees about the approach), the one closest to the current
 wrist; favour approaches near base -z (configurable).
 
-TCP convention (matches :mod:`graspview.robots.base`, ``T_EE_TCP`` of :mod:`graspview.sim.world`
+TCP convention (matches :mod:`graspview.robots.base`, ``T_EE_TCP`` of :mod:`graspview.hardware.gen3`
 and the scripted grasps of :mod:`graspview.sim.objects`; the TCP is the Menagerie 2F-85 ``pinch``
 site): origin midway between the fingertip pads, **+z along the approach** (out of the palm), the
 fingers closing along **+-x**, y = z cross x. GraspNet's grasp frame has x = approach, y = closing,

@@ -135,7 +135,7 @@ def greyed(image: ArrayLike, strength: float = 0.7) -> NDArray[np.uint8]:
 def gripper_wireframe_tcp(width_m: float, geometry: Any = None) -> list[NDArray[np.float64]]:
     """Polylines (each (M,3), metres, TCP frame) of a 2F-85-like gripper opened to ``width_m``.
 
-    TCP convention (grasping/postprocess.py, sim/world.py ``T_EE_TCP``): origin between the pads,
+    TCP convention (grasping/postprocess.py, hardware/gen3.py ``T_EE_TCP``): origin between pads,
     +z the approach (out of the palm), fingers closing along +-x. ``geometry`` is a
     :class:`graspview.hardware.gripper.GripperGeometry` (default: the Robotiq 2F-85).
     """

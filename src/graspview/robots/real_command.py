@@ -189,7 +189,7 @@ def reachability(cfg: Any, n: int = 3) -> tuple[int, int]:
     """How many of an n x n x n grid of top-down TCP poses in the TCP box the Gen3 model reaches
     (IK within the joint limits and no self/table collision): a sanity figure for the box."""
     from graspview.geometry.se3 import make_pose, rot_x
-    from graspview.robots.kinova import Gen3Kinematics
+    from graspview.robots.kinematics import Gen3Kinematics
 
     lo, hi = cfg.limits.joint_limits_rad()
     kin = Gen3Kinematics(cfg.T_ee_cam, cfg.T_ee_tcp, lo, hi, table_z=cfg.workspace.table_z)
@@ -285,7 +285,7 @@ def check_cell_command(cell: Path) -> int:
         found = importlib.util.find_spec(module) is not None
         lines.append(f"{what} ({module}): {'installed' if found else 'NOT installed'}")
     if importlib.util.find_spec("kortex_api") is None:
-        from graspview.robots.kinova import KORTEX_HINT
+        from graspview.robots.kortex import KORTEX_HINT
 
         lines.append(f"  {KORTEX_HINT}")
     console.print(escape("\n".join(lines)), highlight=False, soft_wrap=True)

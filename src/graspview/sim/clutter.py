@@ -194,8 +194,8 @@ def park_object(world: SimWorld, name: str) -> None:
     of its own (what "remove the object" means in simulation)."""
     import mujoco
 
+    from graspview.hardware.table import TABLE_X
     from graspview.sim.objects import rest_height
-    from graspview.sim.world import TABLE_X
 
     floor_z = _floor_z(world)
     i = world.object_index[name]
@@ -217,7 +217,8 @@ def _floor_z(world: SimWorld) -> float:
 def on_table(world: SimWorld, name: str) -> bool:
     """Whether object ``name`` still lies on the table (its centre above the table top, within
     the table's extent); False once it fell off or was parked."""
-    from graspview.sim.world import TABLE_TOP_Z, TABLE_X, TABLE_Y
+    from graspview.hardware.table import TABLE_X, TABLE_Y
+    from graspview.sim.world import TABLE_TOP_Z
 
     p = world.object_pose(name)[:3, 3]
     return bool(
@@ -623,8 +624,8 @@ def _one_try(
 ) -> tuple[list[str], FloatArray]:
     """Put the objects on the table as ``layout`` says; return those on it and the overview
     configuration."""
+    from graspview.hardware.gen3 import HOME_Q
     from graspview.sim.scene import _objects_interpenetrate
-    from graspview.sim.world import HOME_Q
 
     world.set_arm_q(np.array(HOME_Q))
     for n in (*names, *spares):

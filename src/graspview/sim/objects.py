@@ -16,7 +16,7 @@ Frames and conventions
 - Grasps (:func:`scripted_grasps`) are ``T_obj_tcp`` with the TCP convention of ``robots/base.py``:
   TCP origin midway between the fingertip pads, +z the approach direction (out of the palm), +x
   the closing direction (the fingers move along ±x), +y = z × x; this matches ``T_EE_TCP`` of
-  ``sim/world.py`` (the Menagerie 2F-85 "pinch" site).
+  ``hardware/gen3.py`` (the Menagerie 2F-85 "pinch" site).
 """
 
 from __future__ import annotations

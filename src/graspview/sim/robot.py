@@ -13,14 +13,16 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from graspview.geometry.se3 import check_pose, make_pose
+from graspview.hardware.gen3 import CONTINUOUS_LIMIT, EE_SITE, HOME_Q, T_EE_TCP
 from graspview.robots.base import GripperState, GroundTruth, MotionResult, MotionStatus, Observation
 from graspview.robots.ik import DLSIK, IKResult, rotation_error
+from graspview.robots.kinematics import ArmContacts
 
 if TYPE_CHECKING:
     from graspview.hardware.gripper import SupportPlane
@@ -107,8 +109,6 @@ class SimRobot:
         ik_restarts: int = 6,
         collision_model: str = "truth",
     ) -> None:
-        from graspview.sim.world import ARM_PREFIX, CONTINUOUS_LIMIT, HOME_Q
-
         self.world = world
         self.depth_sensor = depth_sensor
         self.with_truth = with_truth
@@ -133,10 +133,7 @@ class SimRobot:
 
         self._check_data = mujoco.MjData(world.model)  # scratch state for collision checks
         self.last_ik: IKResult | None = None
-        m = world.model
-        self._wrist_body_ids = {
-            m.body(f"{ARM_PREFIX}{n}").id for n in ("bracelet_link", "spherical_wrist_2_link")
-        }
+        self.contacts = ArmContacts(world.model, world.geom_is_robot, world.body_is_gripper)
 
     # --- protocol properties -------------------------------------------------------------------
     @property
@@ -157,8 +154,6 @@ class SimRobot:
 
     @property
     def T_ee_tcp(self) -> FloatArray:
-        from graspview.sim.world import T_EE_TCP
-
         return T_EE_TCP.copy()
 
     # --- state ----------------------------------------------------------------------------------
@@ -176,8 +171,6 @@ class SimRobot:
         self.world.set_arm_q(self.home_q)
 
     def T_base_ee(self) -> FloatArray:
-        from graspview.sim.world import EE_SITE
-
         return self.world.site_pose(self.world.model.site(EE_SITE).id)
 
     def T_base_cam(self) -> FloatArray:
@@ -239,40 +232,18 @@ class SimRobot:
                 hits.append(cloud_hit)
         if n == 0:
             return hits
-        geoms = d.contact.geom[:n]
-        dist = d.contact.dist[:n]
         ignored = {w.object_index[o] for o in ignore_objects}
-        for k in range(n):
-            g1, g2 = int(geoms[k, 0]), int(geoms[k, 1])
-            r1, r2 = bool(w.geom_is_robot[g1]), bool(w.geom_is_robot[g2])
-            if not (r1 or r2) or dist[k] > clearance_m - 1e-4:
-                continue
-            if r1 and r2:
-                if dist[k] > -1e-4:
-                    continue  # clearance applies to the scene, not between the robot's own links
-                if self._is_self_collision(g1, g2):
-                    hits.append(f"self: {_geom_name(m, g1)} / {_geom_name(m, g2)}")
-                continue
-            rg, other = (g1, g2) if r1 else (g2, g1)
-            obj = int(w.geom_object[other])
-            if obj >= 0 and self.collision_model == "cloud":
-                continue  # objects are known only through the cloud
-            if obj >= 0 and obj in ignored and w.body_is_gripper[m.geom_bodyid[rg]]:
-                continue
-            hits.append(f"{_geom_name(m, rg)} / {_geom_name(m, other)}")
-        return hits
+        return hits + self.contacts.hits(
+            d, clearance_m, lambda rg, other: self._allowed_contact(rg, other, ignored)
+        )
 
-    def _is_self_collision(self, g1: int, g2: int) -> bool:
+    def _allowed_contact(self, rg: int, other: int, ignored: set[int]) -> bool:
+        """Whether robot geom ``rg`` may touch scene geom ``other`` (``ignored``: object ids)."""
         w, m = self.world, self.world.model
-        b1, b2 = int(m.geom_bodyid[g1]), int(m.geom_bodyid[g2])
-        grip1, grip2 = bool(w.body_is_gripper[b1]), bool(w.body_is_gripper[b2])
-        if grip1 and grip2:
-            return False  # the gripper's own linkage touches itself by design
-        if grip1 or grip2:
-            arm_body = b2 if grip1 else b1
-            # The gripper is mounted on the bracelet and sits against the wrist links.
-            return arm_body not in self._wrist_body_ids
-        return True
+        obj = int(w.geom_object[other])
+        if obj >= 0 and self.collision_model == "cloud":
+            return True  # objects are known only through the cloud
+        return bool(obj >= 0 and obj in ignored and w.body_is_gripper[m.geom_bodyid[rg]])
 
     def held_objects(self) -> tuple[str, ...]:
         """Objects touched by both fingers right now."""
@@ -602,16 +573,6 @@ def _interp_path(Q: FloatArray, s_knots: FloatArray, s: float) -> FloatArray:
     span = s_knots[i + 1] - s_knots[i]
     a = 0.0 if span <= 0 else (s - s_knots[i]) / span
     return (1 - a) * Q[i] + a * Q[i + 1]
-
-
-def _geom_name(m: Any, g: int) -> str:
-    import mujoco
-
-    name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
-    if name:
-        return name
-    body = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g]))
-    return f"{body}[geom {g}]"
 
 
 __all__ = ["CAMERA_WORKSPACE", "TCP_WORKSPACE", "SimRobot", "Workspace"]

@@ -527,8 +527,9 @@ def _set_poses(world: SimWorld, names: list[str], kinds: list[str], fps: list[_F
     """Teleport objects to their footprints, resting, at zero velocity (arm back home)."""
     import mujoco
 
+    from graspview.hardware.gen3 import HOME_Q
     from graspview.sim.objects import rest_height
-    from graspview.sim.world import HOME_Q, TABLE_TOP_Z
+    from graspview.sim.world import TABLE_TOP_Z
 
     m, d = world.model, world.data
     for n, k, fp in zip(names, kinds, fps):
