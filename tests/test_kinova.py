@@ -703,7 +703,7 @@ class Unused:
 
 
 def test_real_command_runs_the_pipeline_on_the_fake_arm(tmp_path, cell, kin):
-    from graspview.robots.real_command import real_command
+    from graspview.commands.real import real_command
 
     holder: dict[str, Any] = {}
 
@@ -732,7 +732,7 @@ def test_real_command_runs_the_pipeline_on_the_fake_arm(tmp_path, cell, kin):
 
 
 def test_real_command_refuses_simulator_only_backends(tmp_path):
-    from graspview.robots.real_command import real_command
+    from graspview.commands.real import real_command
 
     code = real_command(
         EXAMPLE_CELL, "the mango", tmp_path, geometry="emulated", quiet=True,
@@ -742,7 +742,7 @@ def test_real_command_refuses_simulator_only_backends(tmp_path):
 
 
 def test_check_cell_command_reports_a_valid_and_an_invalid_file(tmp_path, capsys):
-    from graspview.robots.real_command import check_cell_command
+    from graspview.commands.real import check_cell_command
 
     assert check_cell_command(EXAMPLE_CELL) == 0
     out = capsys.readouterr().out
@@ -911,7 +911,7 @@ class RaycastGeometry:
 def test_a_whole_episode_on_the_fake_arm_moves_only_after_checks(tmp_path, cell, kin):
     """Ground, reconstruct, one NBV (feasibility by check_camera_pose, the scorer hands the cloud
     to the envelope, ReachJointAngles), grasp planning and checked execution, on the fake arm."""
-    from graspview.robots.real_command import real_command
+    from graspview.commands.real import real_command
 
     scene = RaycastScene()
     holder: dict[str, Any] = {}
@@ -951,7 +951,7 @@ def test_a_whole_episode_on_the_fake_arm_moves_only_after_checks(tmp_path, cell,
 
 
 def test_real_command_without_drivers_fails_before_touching_anything(tmp_path):
-    from graspview.robots.real_command import real_command
+    from graspview.commands.real import real_command
 
     if importlib.util.find_spec("pyrealsense2") is not None:
         pytest.skip("pyrealsense2 is installed here")

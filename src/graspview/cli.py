@@ -552,7 +552,7 @@ def replay(
 @cell_app.command("check")
 def cell_check(cell: Annotated[Path, typer.Argument(help="Cell file (TOML).")]) -> None:
     """Validate a cell file and summarise it (no hardware needed)."""
-    from graspview.robots.real_command import check_cell_command
+    from graspview.commands.real import check_cell_command
 
     raise typer.Exit(check_cell_command(cell))
 
@@ -574,7 +574,7 @@ def real(
     quiet: Annotated[bool, typer.Option(help="No progress display.")] = False,
 ) -> None:
     """Run one episode on a real Kinova Gen3 (kortex_api) with its wrist camera."""
-    from graspview.robots.real_command import real_command
+    from graspview.commands.real import real_command
 
     raise typer.Exit(
         real_command(

@@ -8,20 +8,29 @@ simulator's truth) are refused.
 
 The safety envelope needs the current global cloud before the arm may move: the pipeline hands
 every new fused cloud to ``robot.set_scene_cloud`` (see ``pipeline._Episode.fused``).
+
+Commands, not robot code: they drive the pipeline and write its report, so they live on the top
+floor (:mod:`graspview.commands`) and the robots below know nothing of them.
 """
 
 from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from graspview.errors import GraspViewError
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from graspview.episode import EpisodeArtifacts, EpisodeResult
+    from graspview.pipeline import PipelineConfig
 
 SIM_ONLY_SUFFIX = "(sim)"
 
@@ -74,9 +83,8 @@ def real_command(
     from rich.console import Console
     from rich.markup import escape
 
-    from graspview.cell import CellConfigError, load_cell
+    from graspview.cell import CellConfigError
     from graspview.episode import EpisodeStatus
-    from graspview.pipeline import GraspView, PipelineConfig
 
     console = Console(stderr=True, quiet=quiet)
     errors = Console(stderr=True, soft_wrap=True)  # errors are printed even with --quiet
@@ -85,47 +93,20 @@ def real_command(
     def progress(message: str) -> None:
         console.print(f"[dim]{time.perf_counter() - t0:6.1f}s[/dim] {message}")
 
-    from graspview.outputs import StagedOutput, check_output_dir
-
     injected = dict(backends or {})
+    stages = {"geometry": geometry, "grounding": grounding, "segmentation": segmentation,
+              "scorer": scorer, "planner": planner}  # fmt: skip
     try:
-        check_output_dir(out)
-        cfg = load_cell(cell)
-        stages = {"geometry": geometry, "grounding": grounding, "segmentation": segmentation,
-                  "scorer": scorer, "planner": planner}  # fmt: skip
-        if mode == "rgbd":
-            raise GraspViewError("mode 'rgbd' needs a depth sensor; the real cell is RGB-only")
-        for stage, name in stages.items():
-            if stage not in injected:
-                _check_real_backend(stage, name)  # refuses simulator-only backends
-        config = PipelineConfig(
-            mode=mode,
-            nbv_budget=nbv if mode == "mv" else 0,
-            geometry=geometry,
-            grounding=grounding,
-            segmentation=segmentation,
-            scorer=scorer,
-            planner=planner,
-            scale=scale,
-            table_height_base=cfg.workspace.table_z,
-            seed=seed,
-            backend_options=backend_options or {},
+        cfg, config = _episode_config(
+            cell, out, stages, injected, mode, nbv, scale, seed, backend_options
         )
     except (CellConfigError, GraspViewError, ValueError) as exc:
         errors.print(f"[red]error[/red]: {escape(str(exc))}")
         return 2
-
-    from graspview import registry
-
     # Models load before the arm is touched: a missing extra or weight file fails here.
     progress("loading the backends")
     try:
-        built = {
-            stage: injected[stage]
-            if stage in injected
-            else registry.build(stage, name, **config.backend_options.get(stage, {}))
-            for stage, name in stages.items()
-        }
+        built = _build_backends(stages, injected, config)
     except (GraspViewError, ImportError, OSError, ValueError) as exc:
         errors.print(f"[red]cannot load the backends[/red]: {escape(str(exc))}")
         return 2
@@ -137,6 +118,84 @@ def real_command(
             f"[red]cannot start the cell[/red] {escape(repr(cfg.name))}: {escape(str(exc))}"
         )
         return 2
+    result, artifacts = _run_episode(robot, cfg, config, built, query, progress, console)
+    fault = getattr(robot, "fault", None)
+    if fault:
+        result = replace(result, reason=f"{result.reason} [robot fault latched: {fault}]")
+    written = _write_outputs(out, result, artifacts)
+    _print_summary(console, result, written, t0)
+    return 0 if result.status is not EpisodeStatus.ERROR else 1
+
+
+def _episode_config(
+    cell: Path,
+    out: Path,
+    stages: dict[str, str],
+    injected: dict[str, Any],
+    mode: str,
+    nbv: int,
+    scale: str,
+    seed: int,
+    backend_options: dict[str, dict[str, Any]] | None,
+) -> tuple[Any, PipelineConfig]:
+    """Check ``out``, read the cell file, refuse RGB-D and simulator-only backends: the cell's
+    configuration and the episode's."""
+    from graspview.cell import load_cell
+    from graspview.outputs import check_output_dir
+    from graspview.pipeline import PipelineConfig
+
+    check_output_dir(out)
+    cfg = load_cell(cell)
+    if mode == "rgbd":
+        raise GraspViewError("mode 'rgbd' needs a depth sensor; the real cell is RGB-only")
+    for stage, name in stages.items():
+        if stage not in injected:
+            _check_real_backend(stage, name)  # refuses simulator-only backends
+    config = PipelineConfig(
+        mode=mode,
+        nbv_budget=nbv if mode == "mv" else 0,
+        geometry=stages["geometry"],
+        grounding=stages["grounding"],
+        segmentation=stages["segmentation"],
+        scorer=stages["scorer"],
+        planner=stages["planner"],
+        scale=scale,
+        table_height_base=cfg.workspace.table_z,
+        seed=seed,
+        backend_options=backend_options or {},
+    )
+    return cfg, config
+
+
+def _build_backends(
+    stages: dict[str, str], injected: dict[str, Any], config: PipelineConfig
+) -> dict[str, Any]:
+    """Every stage's backend: the injected instance, else built from the registry."""
+    from graspview import registry
+
+    return {
+        stage: injected[stage]
+        if stage in injected
+        else registry.build(stage, name, **config.backend_options.get(stage, {}))
+        for stage, name in stages.items()
+    }
+
+
+def _run_episode(
+    robot: Any,
+    cfg: Any,
+    config: PipelineConfig,
+    built: dict[str, Any],
+    query: str,
+    progress: Callable[[str], None],
+    console: Console,
+) -> tuple[EpisodeResult, EpisodeArtifacts]:
+    """One episode on the connected arm: its result and artifacts. The arm is stopped on Ctrl-C
+    or a crash, and closed in every case."""
+    from rich.markup import escape
+
+    from graspview.pipeline import GraspView
+
     try:
         progress(f"connected to {robot.name} ({cfg.name})")
         system = GraspView(
@@ -159,9 +218,12 @@ def real_command(
         close = getattr(robot, "close", None)
         if callable(close):
             close()
-    fault = getattr(robot, "fault", None)
-    if fault:
-        result = replace(result, reason=f"{result.reason} [robot fault latched: {fault}]")
+    return result, artifacts
+
+
+def _write_outputs(out: Path, result: EpisodeResult, artifacts: EpisodeArtifacts) -> list[Path]:
+    """``result.json`` and ``report.html``, staged and renamed into ``out`` together."""
+    from graspview.outputs import StagedOutput
     from graspview.report import write_report
 
     staged = StagedOutput(out, REAL_OUTPUTS)
@@ -169,6 +231,15 @@ def real_command(
         (stage / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
         write_report(result, artifacts, stage)
         written = staged.commit()
+    return written
+
+
+def _print_summary(
+    console: Console, result: EpisodeResult, written: Sequence[Path], t0: float
+) -> None:
+    """The episode's status and reason, backends, NBVs, time and the files written."""
+    from rich.markup import escape
+
     colour = "green" if result.success else "red"
     console.print(
         f"[{colour}]{result.status.value}[/{colour}]: {escape(result.reason)}\n"
@@ -176,7 +247,6 @@ def real_command(
         f"NBVs: {result.nbv_count}\ntime: {result.time_summary(time.perf_counter() - t0)}\n"
         + "\n".join(f"wrote {p}" for p in written)
     )
-    return 0 if result.status is not EpisodeStatus.ERROR else 1
 
 
 def _connect(cfg: Any) -> Any:
@@ -213,8 +283,6 @@ def check_cell_command(cell: Path) -> int:
     0 when valid; 2 when the file cannot be read or is invalid (the message names the file and
     the key), including a workspace the arm cannot reach: the reach check of the cell file, and
     none of a grid of top-down TCP poses in the TCP box solvable on the Gen3 model."""
-    import importlib.util
-
     from rich.console import Console
     from rich.markup import escape
 
@@ -228,6 +296,34 @@ def check_cell_command(cell: Path) -> int:
     except (CellConfigError, GraspViewError, ValueError) as exc:
         console.print(f"[red]invalid[/red]: {escape(str(exc))}", soft_wrap=True)
         return 2
+    lines = _cell_summary(cell, cfg)
+    try:
+        ok, total = reachability(cfg)
+        lines.append(f"model: {ok}/{total} top-down TCP grid poses in the TCP box are reachable")
+    except Exception as exc:  # no model (mujoco missing): the file's own reach check stands
+        ok, total = -1, 0
+        lines.append(f"model: not built ({type(exc).__name__}: {exc})")
+    if ok == 0:
+        ws = cfg.workspace
+        console.print(
+            escape(
+                f"invalid: {cell}: [workspace] the arm reaches none of {total} top-down TCP "
+                f"poses on a grid in the TCP box {list(ws.tcp_lower)} - {list(ws.tcp_upper)} "
+                "(IK within the joint limits, no self or table collision): the workspace cannot "
+                "be reached"
+            ),
+            highlight=False,
+            soft_wrap=True,
+        )
+        return 2
+    lines.extend(_driver_lines(cfg.camera.kind))
+    console.print(escape("\n".join(lines)), highlight=False, soft_wrap=True)
+    return 0
+
+
+def _cell_summary(cell: Path, cfg: Any) -> list[str]:
+    """One line per section of a valid cell file: robot, camera, mount, workspace, limits,
+    gripper."""
     r, c, he, ws, lim, g = (
         cfg.robot,
         cfg.camera,
@@ -241,7 +337,7 @@ def check_cell_command(cell: Path) -> int:
     password = f"from ${r.password_env}" if r.password_env else ("set" if r.password else "empty")
     camera = (f"realsense {c.serial or '(first found)'}" if c.kind == "realsense"
               else f"opencv {c.device}")  # fmt: skip
-    lines = [
+    return [
         f"valid: {cell} (cell {cfg.name!r})",
         f"robot: Kortex {r.address}:{r.port} as {r.username!r} (password {password}), IK {r.ik}, "
         f"tool xyz {list(r.tool_xyz_m)} m theta {list(r.tool_theta_deg)} deg",
@@ -261,26 +357,15 @@ def check_cell_command(cell: Path) -> int:
         f"{lim.collision_margin_m * 1000:g} mm",
         f"gripper: {g.kind}, {g.max_width_m * 1000:g} mm, TCP {g.tcp_offset_m:g} m from the flange",
     ]
-    try:
-        ok, total = reachability(cfg)
-        lines.append(f"model: {ok}/{total} top-down TCP grid poses in the TCP box are reachable")
-    except Exception as exc:  # no model (mujoco missing): the file's own reach check stands
-        ok, total = -1, 0
-        lines.append(f"model: not built ({type(exc).__name__}: {exc})")
-    if ok == 0:
-        console.print(
-            escape(
-                f"invalid: {cell}: [workspace] the arm reaches none of {total} top-down TCP "
-                f"poses on a grid in the TCP box {list(ws.tcp_lower)} - {list(ws.tcp_upper)} "
-                "(IK within the joint limits, no self or table collision): the workspace cannot "
-                "be reached"
-            ),
-            highlight=False,
-            soft_wrap=True,
-        )
-        return 2
+
+
+def _driver_lines(camera_kind: str) -> list[str]:
+    """Whether the Kinova driver (and, for a RealSense cell, its SDK) is installed."""
+    import importlib.util
+
+    lines = []
     for module, what in (("kortex_api", "Kinova driver"), ("pyrealsense2", "RealSense")):
-        if module == "pyrealsense2" and c.kind != "realsense":
+        if module == "pyrealsense2" and camera_kind != "realsense":
             continue
         found = importlib.util.find_spec(module) is not None
         lines.append(f"{what} ({module}): {'installed' if found else 'NOT installed'}")
@@ -288,8 +373,7 @@ def check_cell_command(cell: Path) -> int:
         from graspview.robots.kinova import KORTEX_HINT
 
         lines.append(f"  {KORTEX_HINT}")
-    console.print(escape("\n".join(lines)), highlight=False, soft_wrap=True)
-    return 0
+    return lines
 
 
 __all__ = [
