@@ -10,12 +10,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from graspview.alignment import (
-    DegenerateMotionError,
     fit_scale,
     pose_errors,
     predict_base_cam,
     recover_scale,
 )
+from graspview.errors import DegenerateMotionError
 from graspview.geometry import axis_angle_to_matrix, inv_pose, make_pose
 
 

@@ -16,13 +16,13 @@ from graspview.calibration.charuco import CharucoBoardSpec, detect_charuco
 from graspview.calibration.handeye import (
     BoardNotDetectedError,
     CalibrationError,
-    DegenerateMotionError,
     InvalidPoseError,
     TooFewViewsError,
     evaluate_mount,
     pose_error,
     solve_hand_eye,
 )
+from graspview.errors import DegenerateMotionError
 from graspview.geometry.camera import intrinsics_from_fov, look_at
 from graspview.geometry.se3 import axis_angle_to_matrix, inv_pose, make_pose, rot_z
 
@@ -265,7 +265,7 @@ def test_sim_calibration_over_seeds_and_encoder_noise(seed: int) -> None:
 
 def test_calibrate_command_sim_writes_a_record(tmp_path: Path) -> None:
     pytest.importorskip("mujoco")
-    from graspview.calibration.command import calibrate_command
+    from graspview.commands.calibrate import calibrate_command
 
     lines: list[str] = []
     rc = calibrate_command(None, True, 6, tmp_path / "cal", seed=1, echo=lines.append)
@@ -290,7 +290,7 @@ def test_calibrate_command_sim_writes_a_record(tmp_path: Path) -> None:
 
 
 def test_calibrate_command_usage_errors(tmp_path: Path) -> None:
-    from graspview.calibration.command import calibrate_command
+    from graspview.commands.calibrate import calibrate_command
 
     quiet: list[str] = []
     assert calibrate_command(None, False, 6, tmp_path, echo=quiet.append) == 2
@@ -328,8 +328,8 @@ def test_calibrate_command_cell_path_drives_a_robot_and_saves_the_mount(tmp_path
     example = REPO / "examples" / "cell.example.toml"
     if not example.is_file():
         pytest.skip("examples/cell.example.toml is absent")
-    from graspview.calibration.command import calibrate_command
     from graspview.calibration.sim_capture import make_rig, perturbed_mount
+    from graspview.commands.calibrate import calibrate_command
     from graspview.sim.world import CameraConfig
 
     cell = tmp_path / "cell.toml"
@@ -361,8 +361,8 @@ def test_calibrate_command_cell_path_drives_a_robot_and_saves_the_mount(tmp_path
 
 def test_calibrate_command_reports_a_board_out_of_view(tmp_path: Path) -> None:
     pytest.importorskip("mujoco")
-    from graspview.calibration.command import calibrate_command
     from graspview.calibration.sim_capture import BoardPlacement, make_rig
+    from graspview.commands.calibrate import calibrate_command
 
     world, robot = make_rig(placement=BoardPlacement(center_xy=(0.5, 0.6)))  # far off to the side
     lines: list[str] = []
@@ -378,8 +378,8 @@ def test_calibrate_command_reports_a_board_out_of_view(tmp_path: Path) -> None:
 
 def test_a_robot_fault_stops_the_calibration(tmp_path: Path) -> None:
     pytest.importorskip("mujoco")
-    from graspview.calibration.command import calibrate_command
     from graspview.calibration.sim_capture import make_rig
+    from graspview.commands.calibrate import calibrate_command
     from graspview.robots.base import MotionResult, MotionStatus
 
     class FaultingRobot(_RecordingRobot):

@@ -63,7 +63,7 @@ def _picture(board: CharucoBoardSpec, T_cam_board: np.ndarray, rng: np.random.Ge
 
 def _synthetic_folder(root: Path, n: int = 12, seed: int = 0) -> Path:
     """A views folder of ``n`` pictures from planned poses above the board, exact flange poses."""
-    from graspview.calibration.command import plan_views
+    from graspview.calibration.capture_loop import plan_views
 
     rng = np.random.default_rng(seed)
     cams = plan_views(T_BASE_BOARD, BOARD, n, rng, up_ref=np.array([-1.0, 0.0, 0.0]))
@@ -92,7 +92,7 @@ def cell(tmp_path: Path) -> Path:
 
 
 def _from(folder: Path, out: Path, cell: Path | None = None, **kw) -> tuple[int, list[str], dict]:
-    from graspview.calibration.command import calibrate_command
+    from graspview.commands.calibrate import calibrate_command
 
     lines: list[str] = []
     rc = calibrate_command(cell, False, 15, out, from_dir=folder, echo=lines.append, **kw)
@@ -263,7 +263,7 @@ def test_a_wrong_dictionary_or_layout_is_named(work: Path, tmp_path: Path) -> No
 
 
 def test_command_usage_errors(tmp_path: Path, views_dir: Path) -> None:
-    from graspview.calibration.command import calibrate_command
+    from graspview.commands.calibrate import calibrate_command
 
     quiet: list[str] = []
     assert calibrate_command(None, True, 6, tmp_path, from_dir=views_dir, echo=quiet.append) == 2
@@ -329,8 +329,8 @@ def test_gate_criteria_follow_their_limits(views_dir: Path) -> None:
 
 
 def test_degenerate_motion_is_its_own_criterion(views_dir: Path) -> None:
-    from graspview.calibration.handeye import DegenerateMotionError
     from graspview.calibration.procedure import assess
+    from graspview.errors import DegenerateMotionError
 
     views, _ = _solved(views_dir)
     # Every view at the same flange orientation: no rotation between views.
@@ -415,8 +415,8 @@ def test_the_solve_budget_caps_iterations_and_time(views_dir: Path) -> None:
 # --- a live (sim) run saved and solved again ------------------------------------------------------
 def test_a_rejected_live_run_keeps_its_frames_and_leaves_the_cell(tmp_path: Path, cell) -> None:
     pytest.importorskip("mujoco")
-    from graspview.calibration.command import calibrate_command
     from graspview.calibration.sim_capture import make_rig
+    from graspview.commands.calibrate import calibrate_command
 
     world, robot = make_rig()
     before = cell.read_bytes()

@@ -472,9 +472,9 @@ def calibrate(
 ) -> None:
     """Hand-eye calibration (T_ee_cam) from ChArUco board views; Tsai, Park and others compared,
     judged by a quality gate before anything is saved (exit 1 when it refuses)."""
-    from graspview.calibration.command import calibrate_command
     from graspview.calibration.gate import GateLimits
     from graspview.calibration.handeye import CalibrationError, SolveBudget
+    from graspview.commands.calibrate import calibrate_command
 
     try:
         limits = GateLimits(

@@ -31,6 +31,12 @@ class NonFiniteError(GraspViewError, ValueError):
     message names the boundary and the quantity."""
 
 
+class DegenerateMotionError(GraspViewError, ValueError):
+    """Too little or degenerate robot motion to solve for what was asked: a metric scale (no model
+    motion, NaN or non-rigid poses) or a hand-eye mount (no rotation, or all about parallel
+    axes); the message says which."""
+
+
 class StageOutputError(GraspViewError):
     """A backend (a model, a planner, a scorer) returned malformed output: the wrong shape or
     count, or NaN / infinite numbers. Not the user's input: a command that meets it ran and

@@ -3,7 +3,6 @@
 from graspview.alignment.pose_metrics import PoseErrors, pose_errors
 from graspview.alignment.scale import (
     SCALE_SOURCES,
-    DegenerateMotionError,
     ScaleError,
     ScaleFit,
     fit_scale,
@@ -16,7 +15,6 @@ from graspview.alignment.scale import (
 
 __all__ = [
     "SCALE_SOURCES",
-    "DegenerateMotionError",
     "PoseErrors",
     "ScaleError",
     "ScaleFit",

@@ -18,12 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from graspview.errors import GraspViewError
+from graspview.errors import DegenerateMotionError, GraspViewError
 from graspview.geometry.se3 import inv_pose, is_rigid
 
 __all__ = [
     "SCALE_SOURCES",
-    "DegenerateMotionError",
     "ScaleError",
     "ScaleFit",
     "fit_scale",
@@ -35,10 +34,6 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-
-
-class DegenerateMotionError(GraspViewError, ValueError):
-    """The motions cannot determine a scale: no model motion, NaN or non-rigid poses."""
 
 
 class ScaleError(GraspViewError, ValueError):

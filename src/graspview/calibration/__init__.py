@@ -1,5 +1,6 @@
 """Hand-eye calibration of the wrist camera: ChArUco boards, ``T_ee_cam`` solvers, the quality
-gate, the views folder, the sim rig and the ``graspview calibrate`` command.
+gate, the views folder, the capture loop and the sim rig (the ``graspview calibrate`` command
+itself is :mod:`graspview.commands.calibrate`).
 
 Submodules import OpenCV / MuJoCo only inside their functions, so importing them is cheap:
 
@@ -11,9 +12,9 @@ Submodules import OpenCV / MuJoCo only inside their functions, so importing them
 - :mod:`graspview.calibration.folder`: the views folder (board.json, intrinsics.json,
   poses.json, images) that ``calibrate --from`` reads and every run writes;
 - :mod:`graspview.calibration.procedure`: detect, solve and judge, for any source of views;
-- :mod:`graspview.calibration.sim_capture`: the simulated board + arm rig;
-- :mod:`graspview.calibration.command`: the capture loop shared by sim and real robots, and the
-  ``graspview calibrate`` command.
+- :mod:`graspview.calibration.capture_loop`: the capture loop shared by sim and real robots;
+- :mod:`graspview.calibration.record`: the ``handeye.json`` record and the files a run saves;
+- :mod:`graspview.calibration.sim_capture`: the simulated board + arm rig.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from graspview.calibration.gate import GateLimits, GateReport, check_calibration
 from graspview.calibration.handeye import (
     BoardNotDetectedError,
     CalibrationError,
-    DegenerateMotionError,
     HandEyeEstimate,
     HandEyeResiduals,
     HandEyeResult,
@@ -38,7 +38,6 @@ __all__ = [
     "CalibrationError",
     "CharucoBoardSpec",
     "CharucoDetection",
-    "DegenerateMotionError",
     "GateLimits",
     "GateReport",
     "HandEyeEstimate",

@@ -36,6 +36,7 @@ from graspview.calibration.handeye import (
     evaluate_mount,
     pose_error,
 )
+from graspview.errors import DegenerateMotionError
 from graspview.geometry.se3 import inv_pose
 
 if TYPE_CHECKING:
@@ -170,109 +171,129 @@ def check_calibration(
     *,
     n_frames: int | None = None,
     unreadable: Sequence[str] = (),
-    solve_error: CalibrationError | None = None,
+    solve_error: CalibrationError | DegenerateMotionError | None = None,
 ) -> GateReport:
     """Judge a calibration. ``result``: the solve (``None`` when it could not run, with
     ``solve_error`` saying why); ``n_views``: views with the board; ``n_frames``: images given;
     ``unreadable``: images that could not be read (``"name: why"``)."""
-    from graspview.calibration.handeye import MIN_VIEWS, DegenerateMotionError
-
     lim = limits or GateLimits()
     crit: list[GateCriterion] = []
     if n_frames is not None:
-        bad = len(unreadable)
-        detail = f"{n_frames - bad} of {n_frames} images read"
-        if bad:
-            detail += "; unreadable: " + "; ".join(unreadable[:5])
-            detail += f" (and {bad - 5} more)" if bad > 5 else ""
-        crit.append(GateCriterion("images", bad == 0, float(bad), 0.0, "images", detail))
-    of = f" of {n_frames} images" if n_frames is not None else ""
-    crit.append(
-        GateCriterion(
-            "views",
-            n_views >= lim.min_views,
-            float(n_views),
-            float(lim.min_views),
-            "views",
-            f"{n_views} views with the board{of} (need >= {lim.min_views})",
-        )
-    )
+        crit.append(_images_criterion(n_frames, unreadable))
+    crit.append(_views_criterion(n_views, n_frames, lim))
     if result is None:
         # No mount to measure: the figures of the criteria below do not exist, so they are left
         # out rather than listed as failures of their own.
-        if solve_error is not None:
-            why = str(solve_error)
-        else:
-            why = f"{n_views} views with the board; the solvers need {MIN_VIEWS}"
-        name = "motion_diversity" if isinstance(solve_error, DegenerateMotionError) else "solve"
-        crit.append(GateCriterion(name, False, None, None, "", f"no solution: {why}"))
+        crit.append(_no_solution_criterion(n_views, solve_error))
         return GateReport(tuple(crit), lim)
-
-    best = result.best
     crit.append(_agreement(result, lim))
-    dist_m = float(np.linalg.norm(best.T_ee_cam[:3, 3]))
-    crit.append(
-        GateCriterion(
-            "mount_distance",
-            dist_m <= lim.max_mount_distance_m,
-            dist_m,
-            lim.max_mount_distance_m,
-            "m",
-            f"camera {dist_m * 1000:.1f} mm from the flange (limit "
-            f"{lim.max_mount_distance_m * 1000:.0f} mm)",
-        )
+    crit.append(_mount_distance_criterion(result, lim))
+    crit.append(_board_spread_criterion(result, lim))
+    crit.append(_holdout_criterion(result, lim))
+    return GateReport(tuple(crit), lim)
+
+
+def _images_criterion(n_frames: int, unreadable: Sequence[str]) -> GateCriterion:
+    """``images``: every listed image could be read."""
+    bad = len(unreadable)
+    detail = f"{n_frames - bad} of {n_frames} images read"
+    if bad:
+        detail += "; unreadable: " + "; ".join(unreadable[:5])
+        detail += f" (and {bad - 5} more)" if bad > 5 else ""
+    return GateCriterion("images", bad == 0, float(bad), 0.0, "images", detail)
+
+
+def _views_criterion(n_views: int, n_frames: int | None, lim: GateLimits) -> GateCriterion:
+    """``views``: enough views show the board."""
+    of = f" of {n_frames} images" if n_frames is not None else ""
+    return GateCriterion(
+        "views",
+        n_views >= lim.min_views,
+        float(n_views),
+        float(lim.min_views),
+        "views",
+        f"{n_views} views with the board{of} (need >= {lim.min_views})",
     )
-    r = best.residuals
-    crit.append(
-        GateCriterion(
-            "board_spread",
-            r.board_point_rms_mm <= lim.max_board_spread_mm,
-            r.board_point_rms_mm,
-            lim.max_board_spread_mm,
-            "mm",
-            f"implied board corners spread {r.board_point_rms_mm:.2f} mm RMS (board origin "
-            f"{r.translation_rms_mm:.2f} mm, {r.rotation_rms_deg:.3f} deg RMS; limit "
-            f"{lim.max_board_spread_mm:g} mm)",
-        )
+
+
+def _no_solution_criterion(
+    n_views: int, solve_error: CalibrationError | DegenerateMotionError | None
+) -> GateCriterion:
+    """``motion_diversity`` (the wrist did not rotate about several axes) or ``solve``: why
+    there is no mount."""
+    from graspview.calibration.handeye import MIN_VIEWS
+
+    if solve_error is not None:
+        why = str(solve_error)
+    else:
+        why = f"{n_views} views with the board; the solvers need {MIN_VIEWS}"
+    name = "motion_diversity" if isinstance(solve_error, DegenerateMotionError) else "solve"
+    return GateCriterion(name, False, None, None, "", f"no solution: {why}")
+
+
+def _mount_distance_criterion(result: HandEyeResult, lim: GateLimits) -> GateCriterion:
+    """``mount_distance``: the camera sits within a plausible distance of the flange."""
+    dist_m = float(np.linalg.norm(result.best.T_ee_cam[:3, 3]))
+    return GateCriterion(
+        "mount_distance",
+        dist_m <= lim.max_mount_distance_m,
+        dist_m,
+        lim.max_mount_distance_m,
+        "m",
+        f"camera {dist_m * 1000:.1f} mm from the flange (limit "
+        f"{lim.max_mount_distance_m * 1000:.0f} mm)",
     )
+
+
+def _board_spread_criterion(result: HandEyeResult, lim: GateLimits) -> GateCriterion:
+    """``board_spread``: every view implies the fixed board at the same place."""
+    r = result.best.residuals
+    return GateCriterion(
+        "board_spread",
+        r.board_point_rms_mm <= lim.max_board_spread_mm,
+        r.board_point_rms_mm,
+        lim.max_board_spread_mm,
+        "mm",
+        f"implied board corners spread {r.board_point_rms_mm:.2f} mm RMS (board origin "
+        f"{r.translation_rms_mm:.2f} mm, {r.rotation_rms_deg:.3f} deg RMS; limit "
+        f"{lim.max_board_spread_mm:g} mm)",
+    )
+
+
+def _holdout_criterion(result: HandEyeResult, lim: GateLimits) -> GateCriterion:
+    """``holdout_reprojection``: the mount predicts views it was not solved from (corner pixels,
+    else board points without pixel data)."""
+    r = result.best.residuals
     folds = f"{result.holdout_folds} of {result.n_views} views held out"
     if r.holdout_reprojection_rms_px is not None:
         v = r.holdout_reprojection_rms_px
-        crit.append(
-            GateCriterion(
-                "holdout_reprojection",
-                v <= lim.max_holdout_reprojection_px,
-                v,
-                lim.max_holdout_reprojection_px,
-                "px",
-                f"held-out corners reproject at {v:.2f} px RMS ({folds}; limit "
-                f"{lim.max_holdout_reprojection_px:g} px)",
-            )
+        return GateCriterion(
+            "holdout_reprojection",
+            v <= lim.max_holdout_reprojection_px,
+            v,
+            lim.max_holdout_reprojection_px,
+            "px",
+            f"held-out corners reproject at {v:.2f} px RMS ({folds}; limit "
+            f"{lim.max_holdout_reprojection_px:g} px)",
         )
-    elif r.holdout_board_point_rms_mm is not None:
+    if r.holdout_board_point_rms_mm is not None:
         v = r.holdout_board_point_rms_mm
-        crit.append(
-            GateCriterion(
-                "holdout_reprojection",
-                v <= lim.max_holdout_board_mm,
-                v,
-                lim.max_holdout_board_mm,
-                "mm",
-                f"no pixel data: held-out board corners off by {v:.2f} mm RMS ({folds}; limit "
-                f"{lim.max_holdout_board_mm:g} mm)",
-            )
+        return GateCriterion(
+            "holdout_reprojection",
+            v <= lim.max_holdout_board_mm,
+            v,
+            lim.max_holdout_board_mm,
+            "mm",
+            f"no pixel data: held-out board corners off by {v:.2f} mm RMS ({folds}; limit "
+            f"{lim.max_holdout_board_mm:g} mm)",
         )
-    else:
-        crit.append(
-            _not_measured(
-                "holdout_reprojection",
-                "px",
-                lim.max_holdout_reprojection_px,
-                "no hold-out fold could be solved"
-                + (f" ({'; '.join(result.notes)})" if result.notes else ""),
-            )
-        )
-    return GateReport(tuple(crit), lim)
+    return _not_measured(
+        "holdout_reprojection",
+        "px",
+        lim.max_holdout_reprojection_px,
+        "no hold-out fold could be solved"
+        + (f" ({'; '.join(result.notes)})" if result.notes else ""),
+    )
 
 
 def _agreement(result: HandEyeResult, lim: GateLimits) -> GateCriterion:
@@ -515,10 +536,6 @@ def board_spec_hints(
     """Why the board was not found in these images, when its description is the cause: markers
     of another dictionary, marker ids beyond the board's, or a board found with the squares
     swapped or the legacy pattern flag flipped."""
-    from dataclasses import replace
-
-    from graspview.calibration.charuco import detect_charuco
-
     picked = list(missed_images)
     if len(picked) > max_images:
         picked = [picked[i] for i in np.linspace(0, len(picked) - 1, max_images).astype(int)]
@@ -527,46 +544,75 @@ def board_spec_hints(
     n_board = (board.squares_x * board.squares_y) // 2
     ids = [_markers(rgb, board.dictionary) for _, rgb in picked]
     with_markers = [i for i in ids if i.size >= 4]
-    hints: list[str] = []
     if not with_markers:
-        found = []
-        for name in _FAMILIES:
-            if _family(name) == _family(board.dictionary):
-                continue  # the given dictionary's own family: already tried
-            got = [_markers(rgb, name) for _, rgb in picked]
-            hits = sum(g.size >= 4 for g in got)
-            if hits:
-                top = max(int(g.max()) for g in got if g.size)
-                found.append((hits, name, top))
-        if found:
-            hits, name, top = max(found)
-            family = _family(name)
-            example = name
-            if family.endswith("_*"):
-                size = next(n for n in (50, 100, 250, 1000) if n > max(top, n_board - 1))
-                example = f"{family[:-2]}_{size}"
-            hints.append(
-                f"no {board.dictionary} markers in {len(picked)} images without the board, but "
-                f"{family} markers (ids up to {top}) in {hits} of them: set the dictionary in "
-                f"board.json to that family (e.g. {example})"
-            )
-        return hints
+        return _dictionary_hints(board, picked, n_board)
     top = max(int(i.max()) for i in with_markers)
     if top >= n_board:
-        hints.append(
+        return [
             f"markers with ids up to {top} are in view, but a {board.squares_x} x "
             f"{board.squares_y} board holds ids 0-{n_board - 1}: squares_x / squares_y in "
             "board.json look too small for the printed board"
-        )
-        return hints
+        ]
     if K is None:
-        return hints
+        return []
+    hints = _variant_hints(board, picked, K, dist)
+    if not hints:
+        hints.append(
+            f"{board.dictionary} markers are found in {len(with_markers)} of {len(picked)} "
+            "images without the board, but too few corners: check squares_x / squares_y and "
+            "legacy_pattern in board.json against the printed board, and that the whole board is "
+            "in view"
+        )
+    return hints
+
+
+def _dictionary_hints(
+    board: CharucoBoardSpec, picked: Sequence[tuple[str, NDArray[np.uint8]]], n_board: int
+) -> list[str]:
+    """No markers of the board's dictionary: the family whose markers are in the images, if
+    any."""
+    found = []
+    for name in _FAMILIES:
+        if _family(name) == _family(board.dictionary):
+            continue  # the given dictionary's own family: already tried
+        got = [_markers(rgb, name) for _, rgb in picked]
+        hits = sum(g.size >= 4 for g in got)
+        if hits:
+            top = max(int(g.max()) for g in got if g.size)
+            found.append((hits, name, top))
+    if not found:
+        return []
+    hits, name, top = max(found)
+    family = _family(name)
+    example = name
+    if family.endswith("_*"):
+        size = next(n for n in (50, 100, 250, 1000) if n > max(top, n_board - 1))
+        example = f"{family[:-2]}_{size}"
+    return [
+        f"no {board.dictionary} markers in {len(picked)} images without the board, but "
+        f"{family} markers (ids up to {top}) in {hits} of them: set the dictionary in "
+        f"board.json to that family (e.g. {example})"
+    ]
+
+
+def _variant_hints(
+    board: CharucoBoardSpec,
+    picked: Sequence[tuple[str, NDArray[np.uint8]]],
+    K: FloatArray,
+    dist: FloatArray | None,
+) -> list[str]:
+    """The board found with squares_x / squares_y swapped or the legacy pattern flag flipped."""
+    from dataclasses import replace
+
+    from graspview.calibration.charuco import detect_charuco
+
     variants = [
         ("squares_x and squares_y swapped", replace(board, squares_x=board.squares_y,
                                                     squares_y=board.squares_x)),
         (f"legacy_pattern = {not board.legacy_pattern}",
          replace(board, legacy_pattern=not board.legacy_pattern)),
     ]  # fmt: skip
+    hints = []
     for label, spec in variants:
         hits = 0
         for _, rgb in picked:
@@ -581,13 +627,6 @@ def board_spec_hints(
                 f"{label} the board is found in {hits} of {len(picked)} of these images: fix "
                 "board.json"
             )
-    if not hints:
-        hints.append(
-            f"{board.dictionary} markers are found in {len(with_markers)} of {len(picked)} "
-            "images without the board, but too few corners: check squares_x / squares_y and "
-            "legacy_pattern in board.json against the printed board, and that the whole board is "
-            "in view"
-        )
     return hints
 
 

@@ -30,7 +30,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from graspview.errors import GraspViewError
+from graspview.errors import DegenerateMotionError, GraspViewError
 from graspview.geometry.se3 import check_pose, inv_pose, make_pose
 
 FloatArray = NDArray[np.float64]
@@ -79,10 +79,6 @@ class CalibrationError(GraspViewError, ValueError):
 
 class TooFewViewsError(CalibrationError):
     """Fewer views than a hand-eye solve needs."""
-
-
-class DegenerateMotionError(CalibrationError):
-    """The arm motions cannot determine the mount (no rotation, or all about parallel axes)."""
 
 
 class InvalidPoseError(CalibrationError):
@@ -556,11 +552,51 @@ def solve_hand_eye(
     (:func:`graspview.calibration.gate.check_calibration`).
 
     Raises :class:`TooFewViewsError` (< 3 views), :class:`InvalidPoseError` (NaN or non-rigid
-    pose, length mismatch), :class:`DegenerateMotionError` (no rotation / parallel axes) and
-    :class:`CalibrationError` for unknown methods or when every method fails.
+    pose, length mismatch), :class:`~graspview.errors.DegenerateMotionError` (no rotation /
+    parallel axes) and :class:`CalibrationError` for unknown methods or when every method fails.
     """
     t0 = time.perf_counter()
     budget = budget or SolveBudget()
+    ee, cb, extra = _checked_inputs(
+        T_base_ee, T_cam_board, methods, points_board, observations, K, dist
+    )
+    deadline = t0 + budget.time_s
+    notes: list[str] = []
+    estimates, failures, stopped = _solve_all(
+        ee, cb, methods, extra, max_iterations=budget.max_iterations, deadline=deadline
+    )
+    if stopped:
+        notes.append(f"the reprojection refinement stopped at its {stopped}")
+    n = int(ee.shape[0])
+    folds = 0
+    if n > MIN_VIEWS:
+        estimates, folds, capped, cut = _with_holdout(
+            ee, cb, methods, extra, estimates, budget, deadline
+        )
+        notes.extend(_holdout_notes(budget, n, folds, capped, cut))
+    best = min(estimates, key=_selection_score)
+    return HandEyeResult(
+        tuple(estimates),
+        best.method,
+        n,
+        failures,
+        holdout_folds=folds,
+        notes=tuple(notes),
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def _checked_inputs(
+    T_base_ee: Sequence[ArrayLike] | ArrayLike,
+    T_cam_board: Sequence[ArrayLike] | ArrayLike,
+    methods: Sequence[str],
+    points_board: ArrayLike | None,
+    observations: Sequence[BoardObservation] | None,
+    K: ArrayLike | None,
+    dist: ArrayLike | None,
+) -> tuple[FloatArray, FloatArray, dict[str, Any]]:
+    """Check :func:`solve_hand_eye`'s inputs: the flange and board poses as arrays, and the
+    residuals' board points and pixel data (``extra``: points_board, observations, K, dist)."""
     unknown = [m for m in methods if m not in DEFAULT_METHODS]
     if unknown or not methods:
         raise CalibrationError(f"unknown hand-eye methods {unknown}; choose from {DEFAULT_METHODS}")
@@ -590,38 +626,22 @@ def solve_hand_eye(
         Kc = check_intrinsics(K)
         D = None if dist is None else np.asarray(dist, dtype=np.float64)
     extra: dict[str, Any] = {"points_board": P, "observations": observations, "K": Kc, "dist": D}
-    deadline = t0 + budget.time_s
-    notes: list[str] = []
-    estimates, failures, stopped = _solve_all(
-        ee, cb, methods, extra, max_iterations=budget.max_iterations, deadline=deadline
-    )
-    if stopped:
-        notes.append(f"the reprojection refinement stopped at its {stopped}")
-    n = int(ee.shape[0])
-    folds = 0
-    if n > MIN_VIEWS:
-        estimates, folds, capped, cut = _with_holdout(
-            ee, cb, methods, extra, estimates, budget, deadline
+    return ee, cb, extra
+
+
+def _holdout_notes(budget: SolveBudget, n: int, folds: int, capped: int, cut: bool) -> list[str]:
+    """What the budget cut short in the hold-out: folds stopped at their cap, folds not run."""
+    notes = []
+    if capped:
+        notes.append(
+            f"{capped} of {folds} hold-out refinements stopped at their iteration cap "
+            f"({budget.holdout_iterations})"
         )
-        if capped:
-            notes.append(
-                f"{capped} of {folds} hold-out refinements stopped at their iteration cap "
-                f"({budget.holdout_iterations})"
-            )
-        if cut:
-            notes.append(
-                f"the time budget ({budget.time_s:g} s) ran out after {folds} of {n} hold-out folds"
-            )
-    best = min(estimates, key=_selection_score)
-    return HandEyeResult(
-        tuple(estimates),
-        best.method,
-        n,
-        failures,
-        holdout_folds=folds,
-        notes=tuple(notes),
-        seconds=time.perf_counter() - t0,
-    )
+    if cut:
+        notes.append(
+            f"the time budget ({budget.time_s:g} s) ran out after {folds} of {n} hold-out folds"
+        )
+    return notes
 
 
 def _in_sample_score(e: HandEyeEstimate) -> float:
@@ -712,65 +732,110 @@ def _with_holdout(
     iterations where a cold start from the fold's closed-form answers took tens. Returns the
     estimates, the folds solved, how many of them stopped at the iteration cap and whether
     the time budget cut the folds short."""
-    observations = extra["observations"]
     n = ee.shape[0]
     warm = next((e for e in estimates if e.method == REFINED_METHOD), None)
     sq_mm: dict[str, list[float]] = {e.method: [] for e in estimates}
     sq_px: dict[str, list[float]] = {e.method: [] for e in estimates}
     folds = capped = 0
     cut = False
-    pair_i, pair_j, pair_w = _pair_rotations(ee)  # once; each fold drops the pairs with view k
+    pairs = _pair_rotations(ee)  # once; each fold drops the pairs with view k
     for k in range(n):
         if time.perf_counter() > deadline:
             cut = True
             break
-        keep = [i for i in range(n) if i != k]
-        sub_extra = dict(extra)
-        if observations is not None:
-            sub_extra["observations"] = [observations[i] for i in keep]
-        try:
-            _check_pair_rotations(pair_w[(pair_i != k) & (pair_j != k)])
-            fold, _, stopped = _solve_all(
-                ee[keep],
-                cb[keep],
-                methods,
-                sub_extra,
-                max_iterations=budget.holdout_iterations,
-                deadline=deadline,
-                warm=warm,
-            )
-        except CalibrationError:
+        solved = _solve_fold(k, ee, cb, methods, extra, pairs, budget, deadline, warm)
+        if solved is None:
             continue
+        fold, stopped = solved
         if stopped == "time budget":
             cut = True
             break
         folds += 1
         capped += stopped is not None
-        by_method = {e.method: e for e in fold}
-        for method in sq_mm:
-            e = by_method.get(method)
-            if e is None:
-                sq_mm[method].append(math.inf)
-                sq_px[method].append(math.inf)
-                continue
-            _, r = evaluate_mount(
+        _score_fold(k, fold, ee, cb, extra, sq_mm, sq_px)
+    return _holdout_estimates(estimates, sq_mm, sq_px), folds, capped, cut
+
+
+def _solve_fold(
+    k: int,
+    ee: FloatArray,
+    cb: FloatArray,
+    methods: Sequence[str],
+    extra: dict[str, Any],
+    pairs: tuple[NDArray[np.intp], NDArray[np.intp], FloatArray],
+    budget: SolveBudget,
+    deadline: float,
+    warm: HandEyeEstimate | None,
+) -> tuple[list[HandEyeEstimate], str | None] | None:
+    """Every method solved without view ``k``, and why its refinement stopped early (or None);
+    ``None`` when the other views are degenerate or every method fails."""
+    observations = extra["observations"]
+    pair_i, pair_j, pair_w = pairs
+    keep = [i for i in range(ee.shape[0]) if i != k]
+    sub_extra = dict(extra)
+    if observations is not None:
+        sub_extra["observations"] = [observations[i] for i in keep]
+    try:
+        _check_pair_rotations(pair_w[(pair_i != k) & (pair_j != k)])
+        fold, _, stopped = _solve_all(
+            ee[keep],
+            cb[keep],
+            methods,
+            sub_extra,
+            max_iterations=budget.holdout_iterations,
+            deadline=deadline,
+            warm=warm,
+        )
+    except (CalibrationError, DegenerateMotionError):
+        return None
+    return fold, stopped
+
+
+def _score_fold(
+    k: int,
+    fold: list[HandEyeEstimate],
+    ee: FloatArray,
+    cb: FloatArray,
+    extra: dict[str, Any],
+    sq_mm: dict[str, list[float]],
+    sq_px: dict[str, list[float]],
+) -> None:
+    """Append each method's squared errors predicting view ``k`` from ``fold`` to ``sq_mm`` and
+    ``sq_px`` (inf for a method that failed in the fold)."""
+    observations = extra["observations"]
+    by_method = {e.method: e for e in fold}
+    for method in sq_mm:
+        e = by_method.get(method)
+        if e is None:
+            sq_mm[method].append(math.inf)
+            sq_px[method].append(math.inf)
+            continue
+        _, r = evaluate_mount(
+            ee[[k]],
+            cb[[k]],
+            e.T_ee_cam,
+            points_board=extra["points_board"],
+            T_base_board=e.T_base_board,
+        )
+        sq_mm[method].append(r.board_point_rms_mm**2)
+        if observations is not None:
+            px = _reprojection_rms(
                 ee[[k]],
-                cb[[k]],
                 e.T_ee_cam,
-                points_board=extra["points_board"],
-                T_base_board=e.T_base_board,
+                e.T_base_board,
+                [observations[k]],
+                extra["K"],
+                extra["dist"],
             )
-            sq_mm[method].append(r.board_point_rms_mm**2)
-            if observations is not None:
-                px = _reprojection_rms(
-                    ee[[k]],
-                    e.T_ee_cam,
-                    e.T_base_board,
-                    [observations[k]],
-                    extra["K"],
-                    extra["dist"],
-                )
-                sq_px[method].append(px**2)
+            sq_px[method].append(px**2)
+
+
+def _holdout_estimates(
+    estimates: list[HandEyeEstimate],
+    sq_mm: dict[str, list[float]],
+    sq_px: dict[str, list[float]],
+) -> list[HandEyeEstimate]:
+    """``estimates`` with their hold-out residuals: the RMS over the folds (``None``: no fold)."""
     out = []
     for e in estimates:
         fold_mm = sq_mm[e.method]
@@ -789,7 +854,7 @@ def _with_holdout(
                 ),
             )
         )
-    return out, folds, capped, cut
+    return out
 
 
 def pose_error(T_est: ArrayLike, T_true: ArrayLike) -> tuple[float, float]:
@@ -809,7 +874,6 @@ __all__ = [
     "BoardNotDetectedError",
     "BoardObservation",
     "CalibrationError",
-    "DegenerateMotionError",
     "HandEyeEstimate",
     "HandEyeResiduals",
     "HandEyeResult",

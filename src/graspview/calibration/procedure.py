@@ -2,7 +2,7 @@
 in each image, solve every hand-eye method, judge the answer with the quality gate and, when it
 fails, look for the mistake behind it.
 
-A live or sim run (:mod:`graspview.calibration.command`) captures frames and hands them here; a
+A live or sim run (:mod:`graspview.calibration.capture_loop`) captures frames and hands them here; a
 views folder (:mod:`graspview.calibration.folder`) is read and handed here; so re-solving a saved
 run gives the result it gave live. Nothing here prints or writes files.
 """
@@ -28,6 +28,7 @@ from graspview.calibration.handeye import (
     SolveBudget,
     solve_hand_eye,
 )
+from graspview.errors import DegenerateMotionError
 
 FloatArray = NDArray[np.float64]
 
@@ -147,11 +148,11 @@ def assess(
     """
     t0 = time.perf_counter()
     earlier = 0.0 if result is None else result.seconds  # solved before: count that time too
-    error: CalibrationError | None = None
+    error: CalibrationError | DegenerateMotionError | None = None
     if result is None and len(views) >= MIN_VIEWS:
         try:
             result = solve_views(views, board, K, dist, methods=methods, budget=budget)
-        except CalibrationError as exc:
+        except (CalibrationError, DegenerateMotionError) as exc:
             error = exc
     report = check_calibration(
         result,

@@ -29,7 +29,7 @@ from graspview.geometry.se3 import axis_angle_to_matrix, make_pose
 if TYPE_CHECKING:
     import mujoco
 
-    from graspview.calibration.command import ViewPlan
+    from graspview.calibration.capture_loop import ViewPlan
     from graspview.calibration.procedure import CalibrationView, CapturedFrame
     from graspview.robots.base import MotionResult
     from graspview.sim.robot import SimRobot
@@ -216,6 +216,20 @@ class SimCalibrationRun:
     frames: tuple[CapturedFrame, ...] = ()
 
 
+def _jittered(placement: BoardPlacement, rng: np.random.Generator) -> BoardPlacement:
+    """``placement`` moved by up to +-4 cm in x and y and turned by up to +-0.5 rad."""
+    return BoardPlacement(
+        center_xy=(
+            placement.center_xy[0] + rng.uniform(-0.04, 0.04),
+            placement.center_xy[1] + rng.uniform(-0.04, 0.04),
+        ),
+        yaw_rad=placement.yaw_rad + rng.uniform(-0.5, 0.5),
+        margin_m=placement.margin_m,
+        thickness_m=placement.thickness_m,
+        pixels_per_m=placement.pixels_per_m,
+    )
+
+
 def run_sim_calibration(
     views: int = 15,
     seed: int = 0,
@@ -239,7 +253,7 @@ def run_sim_calibration(
     ``joint_noise_deg``: Gaussian noise on the joint angles the solver is given (see
     :class:`EncoderNoiseRobot`); 0 = exact kinematics.
     """
-    from graspview.calibration.command import calibrate_robot
+    from graspview.calibration.capture_loop import calibrate_robot
     from graspview.sim.world import CameraConfig
 
     t0 = time.perf_counter()
@@ -248,16 +262,7 @@ def run_sim_calibration(
     camera = camera or CameraConfig()
     placement = placement or BoardPlacement()
     if board_jitter:
-        placement = BoardPlacement(
-            center_xy=(
-                placement.center_xy[0] + rng.uniform(-0.04, 0.04),
-                placement.center_xy[1] + rng.uniform(-0.04, 0.04),
-            ),
-            yaw_rad=placement.yaw_rad + rng.uniform(-0.5, 0.5),
-            margin_m=placement.margin_m,
-            thickness_m=placement.thickness_m,
-            pixels_per_m=placement.pixels_per_m,
-        )
+        placement = _jittered(placement, rng)
     nominal = camera.T_ee_cam_array
     true_mount = perturbed_mount(
         nominal, rng, translation_m=mount_translation_m, rotation_deg=mount_rotation_deg
