@@ -11,15 +11,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from graspview.capture.grasp_command import (
-    GRASP_COLUMNS,
-    EmptyTargetError,
-    NoGrounderError,
-    PromptError,
-    grasp_command,
-    grasp_from_capture,
-)
+from graspview.capture.grasp import GRASP_COLUMNS, grasp_from_capture
 from graspview.capture.io import Capture, CaptureInputError, load_capture
+from graspview.capture.result import EmptyTargetError, NoGrounderError, PromptError
+from graspview.commands.grasp import grasp_command
 from graspview.grasping.postprocess import grasp_to_tcp
 from graspview.hardware.gripper import gripper_collisions
 
@@ -258,7 +253,8 @@ def test_with_a_pose_grasps_are_also_written_in_the_base_frame(banana_run, tmp_p
 
 
 def test_final_collision_check_flags_a_point_between_the_finger_boxes() -> None:
-    from graspview.capture.grasp_command import CaptureGraspConfig, _final_collision_check
+    from graspview.capture.grasp import _final_collision_check
+    from graspview.capture.result import CaptureGraspConfig
     from graspview.grasping.base import GraspSet
 
     # One grasp 0.5 m in front of a camera, approaching along the optical axis, closing along x.
@@ -520,7 +516,7 @@ def test_report_names_only_the_drawn_grasps_and_times_add_up(banana_run) -> None
 
 
 def test_the_footprint_says_when_the_object_is_wider_than_the_gripper() -> None:
-    from graspview.capture.grasp_command import _footprint_m, _width_reason
+    from graspview.capture.grasp import _footprint_m, _width_reason
     from graspview.grasping.antipodal import AntipodalPlanner
 
     rng = np.random.default_rng(0)

@@ -527,14 +527,15 @@ def _old_outputs(root: Path) -> None:
 def _canned_result(monkeypatch: Any, *, fail_report: bool) -> None:
     """The capture run replaced by a fixed result (the writing is what is probed); with
     ``fail_report`` the report writer fails like a full disk, after the other files."""
-    from graspview.capture import grasp_command as gc
+    from graspview.capture.result import CaptureGraspResult
+    from graspview.commands import grasp as gc
     from graspview.grasping.base import GraspSet
     from graspview.perception.base import Mask, Prompts
 
     def fake_run(capture: Any, **kwargs: Any) -> Any:
         rng = np.random.default_rng(0)
         pts = rng.normal([0, 0, 0.5], 0.05, (200, 3))
-        return gc.CaptureGraspResult(
+        return CaptureGraspResult(
             mode="rgbd", image=capture.images[0], image_path=capture.image_paths[0], K=capture.K,
             T_base_cam=None, prompts=Prompts(boxes=np.array([[60.0, 40, 100, 80]])),
             mask=Mask(np.ones(capture.hw, bool), 1.0, "test"), scene_points_cam=pts,

@@ -62,7 +62,7 @@ def test_episode_page_fits_800_to_1600_px(chromium: str, tmp_path: Path) -> None
 def test_grasp_page_fits_800_to_1600_px(chromium: str, tmp_path: Path) -> None:
     if not (DATA / "color.png").exists():
         pytest.skip(f"real test data not found at {DATA}")
-    from graspview.capture.grasp_command import grasp_from_capture
+    from graspview.capture.grasp import grasp_from_capture
     from graspview.capture.io import load_capture
     from graspview.capture.report import write_report as write_grasp_report
 

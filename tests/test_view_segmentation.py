@@ -10,12 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graspview.capture.grasp_command import (
-    CaptureGraspConfig,
-    grasp_from_capture,
-    write_outputs,
-)
+from graspview.capture.grasp import grasp_from_capture, write_outputs
 from graspview.capture.io import load_capture
+from graspview.capture.result import CaptureGraspConfig
 from graspview.perception.base import EmptyMaskError, Prompts, Reconstruction
 from graspview.perception.prompt_transfer import (
     PromptTransferConfig,
@@ -290,7 +287,7 @@ def test_sample_to_input_inverts_sample_to_grid() -> None:
 def test_grasp_cli_documents_and_passes_segment_views(monkeypatch) -> None:
     from typer.testing import CliRunner
 
-    import graspview.capture.grasp_command as gc
+    import graspview.commands.grasp as gc
     from graspview.cli import app
 
     page = CliRunner().invoke(app, ["grasp", "--help"], env={"COLUMNS": "200"}).output

@@ -325,16 +325,21 @@ def clear(
     raise typer.Exit(code)
 
 
+GRASP_RGB_HELP = (
+    "Colour image(s); repeat for posed RGB-only views. The first is the reference view: grasps "
+    "are in its camera frame."
+)
+SEGMENT_VIEWS_HELP = (
+    "RGB-only path: all segments every view, its prompt carried from the first image's mask "
+    "through the poses and the reconstruction (a view the target is not visible in gets no mask, "
+    "noted in grasps.json), and the fusion votes the target over all masks; reference segments "
+    "the first image only."
+)
+
+
 @app.command()
 def grasp(
-    rgb: Annotated[
-        list[Path],
-        typer.Option(
-            "--rgb",
-            help="Colour image(s); repeat for posed RGB-only views. The first is the reference "
-            "view: grasps are in its camera frame.",
-        ),
-    ],
+    rgb: Annotated[list[Path], typer.Option("--rgb", help=GRASP_RGB_HELP)],
     intrinsics: Annotated[
         Path | None, typer.Option(help="K.json (3x3 'K' or fx/fy/cx/cy) or a GraspNet meta.mat.")
     ] = None,
@@ -384,43 +389,24 @@ def grasp(
         Fusion.kinematic
     ),
     refine: Annotated[bool, typer.Option(help=REFINE_HELP)] = False,
-    segment_views: Annotated[
-        SegmentViews,
-        typer.Option(
-            help="RGB-only path: all segments every view, its prompt carried from the first "
-            "image's mask through the poses and the reconstruction (a view the target is not "
-            "visible in gets no mask, noted in grasps.json), and the fusion votes the target "
-            "over all masks; reference segments the first image only."
-        ),
-    ] = SegmentViews.all,
+    segment_views: Annotated[SegmentViews, typer.Option(help=SEGMENT_VIEWS_HELP)] = (
+        SegmentViews.all
+    ),
 ) -> None:
     """Grasps on your own capture: one RGB-D frame, or posed RGB views."""
-    from graspview.capture.grasp_command import CaptureGraspConfig, grasp_command
+    from graspview.capture.result import CaptureGraspConfig
+    from graspview.commands.grasp import grasp_command
 
     options = {"grounding": {"model_path": grounder_model}} if grounder_model else None
-    raise typer.Exit(
-        grasp_command(
-            rgb,
-            depth,
-            depth_scale,
-            intrinsics,
-            poses,
-            prompt_box,
-            prompt_point,
-            query,
-            segmenter,
-            planner,
-            geometry,
-            workspace_mask,
-            force,
-            out,
-            grounder=grounder,
-            backend_options=options,
-            config=CaptureGraspConfig(
-                fusion=fusion.value, fusion_refine=refine, segment_views=segment_views.value
-            ),
-        )
+    config = CaptureGraspConfig(
+        fusion=fusion.value, fusion_refine=refine, segment_views=segment_views.value
     )
+    code = grasp_command(
+        rgb, depth, depth_scale, intrinsics, poses, prompt_box, prompt_point, query, segmenter,
+        planner, geometry, workspace_mask, force, out, grounder=grounder, backend_options=options,
+        config=config,
+    )  # fmt: skip
+    raise typer.Exit(code)
 
 
 @app.command()

@@ -21,7 +21,7 @@ from graspview.report import figures
 from graspview.report.html import REPORT_CSS, figure_html, fmt, timings_table
 
 if TYPE_CHECKING:
-    from graspview.capture.grasp_command import CaptureGraspResult
+    from graspview.capture.result import CaptureGraspResult
 
 __all__ = ["render_report", "write_report"]
 
@@ -154,8 +154,6 @@ def cloud_images(result: CaptureGraspResult) -> list[tuple[str, NDArray[np.uint8
 
 def render_report(result: CaptureGraspResult) -> str:
     """The HTML page of one ``graspview grasp`` run."""
-    from graspview.report.html import backend_label
-
     ok = result.ok
     status = (
         f'<span class="status ok">{len(result.grasps_cam)} grasps</span>'
@@ -168,8 +166,19 @@ def render_report(result: CaptureGraspResult) -> str:
         f"<title>graspview grasp: {escape(result.image_path.name)}</title>",
         f"<style>{REPORT_CSS}</style></head><body>",
         f"<h1>graspview grasp {status}</h1>",
+        _summary_section(result),
+        _image_section(result),
+        _cloud_section(result),
+        _grasps_section(result),
+        _timings_section(result),
     ]
-    # Summary.
+    return "".join(parts)
+
+
+def _summary_section(result: CaptureGraspResult) -> str:
+    """The ``summary`` section: inputs, backends, the mask, points, scale, outcome and notes."""
+    from graspview.report.html import backend_label
+
     rows: list[tuple[str, str]] = [(k, escape(v)) for k, v in result.inputs.items()]
     rows.append(("mode", "RGB-D single view" if result.mode == "rgbd" else "posed RGB views"))
     stage_of = {"grounding": "grounding", "segmentation": "segmentation", "planner": "planner",
@@ -192,15 +201,18 @@ def render_report(result: CaptureGraspResult) -> str:
     rows.append(("metric scale", scale))
     rows.append(("grasps", f"{result.n_planned} planned, {result.n_colliding} removed by the "
                  f"full-density collision check, {len(result.grasps_cam)} kept"))  # fmt: skip
-    if not ok:
+    if not result.ok:
         rows.append(("reason", escape(result.reason)))
-    parts.append('<section id="summary"><h2>Summary</h2>' + _rows(rows))
+    parts = ['<section id="summary"><h2>Summary</h2>' + _rows(rows)]
     for note in result.notes:
         parts.append(f'<p class="absent">{escape(note)}</p>')
     parts.append("</section>")
+    return "".join(parts)
 
-    # Image with mask and grasps.
-    parts.append('<section id="image"><h2>Target and top grasps</h2>')
+
+def _image_section(result: CaptureGraspResult) -> str:
+    """The ``image`` section: the reference image with the target mask and the top grasps."""
+    parts = ['<section id="image"><h2>Target and top grasps</h2>']
     k = min(5, len(result.grasps_cam))
     colours = grasp_colour_names(k)
     if k == 0:  # no grasp: the caption says so (and there is no colour to name)
@@ -220,9 +232,12 @@ def render_report(result: CaptureGraspResult) -> str:
     )
     parts.append(_figure(annotated_image(result, k), caption, LARGE_WIDTH))
     parts.append("</section>")
+    return "".join(parts)
 
-    # Cloud.
-    parts.append('<section id="cloud"><h2>Point cloud</h2>')
+
+def _cloud_section(result: CaptureGraspResult) -> str:
+    """The ``cloud`` section: the scene cloud from a few angles, the best grasp drawn in it."""
+    parts = ['<section id="cloud"><h2>Point cloud</h2>']
     views = cloud_images(result)
     if views:
         frame = "robot base" if result.T_base_cam is not None else "table-aligned"
@@ -241,10 +256,13 @@ def render_report(result: CaptureGraspResult) -> str:
     else:
         parts.append('<p class="absent">No point cloud.</p>')
     parts.append("</section>")
+    return "".join(parts)
 
-    # Grasps table.
-    parts.append('<section id="grasps"><h2>Top grasps (camera frame)</h2>')
-    if ok:
+
+def _grasps_section(result: CaptureGraspResult) -> str:
+    """The ``grasps`` section: the top grasps as numbers (camera frame, and base where known)."""
+    parts = ['<section id="grasps"><h2>Top grasps (camera frame)</h2>']
+    if result.ok:
         parts.append(
             '<p class="note">Best first: grasp 1 is the best-scored (row i of grasps_cam.npy is '
             "grasp i + 1). t: the grasp centre; approach: the gripper's approach direction "
@@ -272,9 +290,12 @@ def render_report(result: CaptureGraspResult) -> str:
     else:
         parts.append(f'<p class="absent">No grasp: {escape(result.reason)}</p>')
     parts.append("</section>")
+    return "".join(parts)
 
-    # Timings.
-    parts.append('<section id="timings"><h2>Timings</h2>')
+
+def _timings_section(result: CaptureGraspResult) -> str:
+    """The ``timings`` section (and the page's end): each stage's wall time of this run."""
+    parts = ['<section id="timings"><h2>Timings</h2>']
     total = result.timings_ms.get("total")
     parts.append(
         '<p class="note">Wall time of each stage of this run, exclusive of the stages run inside '

@@ -1,4 +1,5 @@
-"""``graspview grasp``: grasps on a user's own capture (one RGB-D frame, or posed RGB views).
+"""Grasps on a user's own capture (one RGB-D frame, or posed RGB views): the library procedure
+behind ``graspview grasp``, callable without the command line.
 
 Two paths, as in the paper:
 
@@ -22,45 +23,45 @@ Grasps are planned in the reference camera's OpenCV frame (``images[0]``) and wr
 known. Without a pose, "up" (for the support plane and the planner's gravity) is the normal of the
 dominant plane facing the camera: the table.
 
-:func:`grasp_from_capture` is the library call (returns a frozen :class:`CaptureGraspResult`);
-:func:`grasp_command` is the CLI body (writes ``grasps.json``, ``grasps_cam.npy``, ``mask.png``,
-``report.html``, returns an exit code).
+:func:`grasp_from_capture` is the library call (returns a frozen
+:class:`~graspview.capture.result.CaptureGraspResult`); :func:`write_outputs` writes a result's
+``grasps.json``, ``grasps_cam.npy``, ``mask.png`` and ``report.html``. The command around them
+(argument checks, messages, exit code) is :func:`graspview.commands.grasp.grasp_command`, one
+layer up: nothing here prints or imports it.
 """
 
 from __future__ import annotations
 
 import json
-import logging
-import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from graspview.capture.io import Capture, CaptureInputError, load_capture
+from graspview.capture.io import Capture, CaptureInputError
+from graspview.capture.result import (
+    CaptureGraspConfig,
+    CaptureGraspResult,
+    EmptyTargetError,
+    NoGrounderError,
+    PromptError,
+    ReconstructionError,
+    ViewSegmentation,
+)
 from graspview.hardware.gripper import SupportPlane, support_band
-from graspview.perception.prompt_transfer import PromptTransferConfig
 from graspview.timing import StageTimer
-
-log = logging.getLogger(__name__)
 
 __all__ = [
     "GRASP_COLUMNS",
-    "SEGMENT_VIEWS",
-    "CaptureGraspConfig",
-    "CaptureGraspResult",
-    "EmptyTargetError",
-    "NoGrounderError",
-    "PromptError",
-    "ReconstructionError",
-    "ViewSegmentation",
-    "grasp_command",
+    "GRASP_OUTPUTS",
     "grasp_from_capture",
+    "grasps_json",
     "make_prompts",
+    "write_outputs",
 ]
 
 #: Column order of a GraspNet GraspGroup row, as written in grasps.json.
@@ -74,157 +75,8 @@ GRASP_COLUMNS: tuple[str, ...] = (
     "object_id",
 )  # fmt: skip
 
-#: Exit codes of :func:`grasp_command` (the boundary adds 3 for an internal error).
-EXIT_OK, EXIT_NO_GRASP, EXIT_BAD_INPUT = 0, 1, 2
-
-#: Which views of a posed capture are segmented (``CaptureGraspConfig.segment_views``).
-SEGMENT_VIEWS: tuple[str, ...] = ("all", "reference")
-
 #: Everything :func:`write_outputs` writes into ``--out`` (one run's set).
 GRASP_OUTPUTS: tuple[str, ...] = ("grasps.json", "grasps_cam.npy", "mask.png", "report.html")
-
-
-class PromptError(CaptureInputError):
-    """The prompt does not fit the image (a box outside it, no prompt, conflicting prompts)."""
-
-
-class EmptyTargetError(CaptureInputError):
-    """The prompt selected nothing usable: an empty mask, or no depth / points on the target."""
-
-
-class NoGrounderError(CaptureInputError):
-    """A text query was given but no grounding backend is available."""
-
-
-class ReconstructionError(CaptureInputError):
-    """The geometry backend could not reconstruct the views (no baseline, overlap, texture)."""
-
-
-@dataclass(frozen=True)
-class CaptureGraspConfig:
-    """Tuning of :func:`grasp_from_capture` (metres).
-
-    ``plane_*``: the support-plane fit on the scene cloud; ``min_object_points``: fewest target
-    points to plan on; ``fusion`` / ``fusion_refine``: how posed RGB views become one cloud (as
-    :class:`graspview.pipeline.PipelineConfig`: ``kinematic`` places each view with its given pose,
-    ``model`` with the model's own); ``min_relative_confidence``: as the pipeline's;
-    ``collision_sweep_m``: approach length re-checked against the full scene cloud;
-    ``segment_views``: ``all`` segments every posed view, from the reference view's target carried
-    there through the geometry (``prompt_transfer``), and the fusion votes the target label over
-    all their masks; ``reference`` segments the reference view only (the other views' points join
-    the target where the fused surface says so); ``segment_views_depth``: give those views'
-    segmentation the reconstruction's metric depth (where the segmenter takes depth).
-    """
-
-    plane_distance: float = 0.006
-    plane_iterations: int = 400
-    plane_max_tilt_deg: float = 75.0  # without a pose: the table's tilt from the optical axis
-    plane_min_inlier_fraction: float = 0.1
-    min_object_points: int = 30
-    fusion: str = "kinematic"
-    fusion_refine: bool = False
-    min_relative_confidence: float = 0.3
-    collision_sweep_m: float = 0.10
-    collision_margin_m: float = 0.0
-    collision_min_points: int = 3  # a lone stray point (a flying pixel) is not an obstacle
-    top_k_report: int = 5
-    seed: int = 0
-    segment_views: str = "all"
-    # Off by default: with `mvs` depth (2-5 % error, gaps) grabcut's depth-edge cut carved the
-    # tissue box of the real shelf views (mean IoU of the 9 transferred views 0.82 with it, 0.86
-    # without); with the simulator's true depth it helps. Posed stereo is the CPU default.
-    segment_views_depth: bool = False
-    prompt_transfer: PromptTransferConfig = field(default_factory=PromptTransferConfig)
-
-    def __post_init__(self) -> None:
-        if self.segment_views not in SEGMENT_VIEWS:
-            raise ValueError(
-                f"segment_views must be one of {SEGMENT_VIEWS}, got {self.segment_views!r}"
-            )
-
-
-@dataclass(frozen=True, eq=False)
-class ViewSegmentation:
-    """How one view of the capture was segmented: ``view`` indexes the images (0 = reference).
-
-    ``prompt``: where its prompt came from (``user``, a grounder's name, ``transferred``) or
-    ``none``; ``mask``: its mask at image resolution (``None``: not segmented, ``note`` says why);
-    ``agreement``: the share of the reference target's projections inside the mask (transferred
-    views only).
-    """
-
-    view: int
-    image: str
-    prompt: str
-    mask: Any | None  # graspview.perception.base.Mask
-    box: tuple[float, float, float, float] | None = None
-    visible_points: int | None = None
-    agreement: float | None = None
-    note: str = ""
-
-    @property
-    def segmented(self) -> bool:
-        return self.mask is not None
-
-    def to_dict(self) -> dict[str, Any]:
-        """The record in grasps.json."""
-        return {
-            "view": self.view,
-            "image": self.image,
-            "segmented": self.segmented,
-            "mask_area_px": None if self.mask is None else self.mask.area,
-            "prompt": self.prompt,
-            "box": None if self.box is None else [round(float(v), 1) for v in self.box],
-            "visible_points": self.visible_points,
-            "agreement": None if self.agreement is None else round(self.agreement, 3),
-            "note": self.note,
-        }
-
-
-@dataclass(frozen=True, eq=False)
-class CaptureGraspResult:
-    """What :func:`grasp_from_capture` found. Point clouds are metres in the reference camera frame.
-
-    ``grasps_cam``: collision-free grasps, best first (GraspNet rows, frame ``cam``);
-    ``grasps_base``: the same in the base frame (``None`` without poses); ``reason``: why there are
-    none (empty when there are grasps); ``up_cam``: the support's up direction in the camera frame
-    and ``up_source`` where it came from (``pose`` or ``table plane``); ``scale``: metres per model
-    unit (1 for depth or a metric model) and ``scale_source``; ``n_planned`` / ``n_colliding``:
-    grasps the planner returned / the final collision check removed; ``timings_ms`` per stage;
-    ``views``: how each view was segmented (the reference view first; posed views only).
-    """
-
-    mode: str  # "rgbd" or "rgb"
-    image: NDArray[np.uint8]
-    image_path: Path
-    K: NDArray[np.float64]
-    T_base_cam: NDArray[np.float64] | None
-    prompts: Any  # graspview.perception.base.Prompts
-    mask: Any  # graspview.perception.base.Mask
-    scene_points_cam: NDArray[np.float64]
-    scene_colors: NDArray[np.uint8]
-    object_points_cam: NDArray[np.float64]
-    up_cam: NDArray[np.float64]
-    up_source: str
-    grasps_cam: Any  # graspview.grasping.base.GraspSet
-    grasps_base: Any | None
-    reason: str
-    n_planned: int
-    n_colliding: int
-    scale: float
-    scale_source: str
-    backends: dict[str, str]
-    timings_ms: dict[str, float]
-    notes: tuple[str, ...] = ()
-    scale_residual_m: float | None = None
-    support_cam: SupportPlane | None = None  # the table, camera frame (None: none was found)
-    inputs: dict[str, str] = field(default_factory=dict)
-    views: tuple[ViewSegmentation, ...] = ()  # per view: segmented or not, and why
-
-    @property
-    def ok(self) -> bool:
-        return len(self.grasps_cam) > 0
-
 
 # ------------------------------------------------------------------------------------------------
 # Prompts and backends
@@ -342,6 +194,39 @@ def _segment(segmenter: Any, image: NDArray[np.uint8], prompts: Any, depth: Any)
 # Geometry
 
 
+@dataclass(frozen=True)
+class _SceneCloud:
+    """The scene cloud in the reference camera frame (metres) and what came with it.
+
+    ``target``: which points are the target's; ``scale`` / ``scale_source`` / ``residual_m``: metres
+    per model unit, where it came from and the camera-motion residual (posed views only);
+    ``source_path``: the file the extraction's errors name; ``notes``: what the cloud left out;
+    ``views``: the other views' segmentation records (posed views only).
+    """
+
+    points_cam: NDArray[np.float64]
+    colors: NDArray[np.uint8]
+    target: NDArray[np.bool_]
+    scale: float
+    scale_source: str
+    source_path: Path
+    residual_m: float | None = None
+    notes: tuple[str, ...] = ()
+    views: tuple[ViewSegmentation, ...] = ()
+
+
+@dataclass(frozen=True)
+class _Extracted:
+    """The target as the extraction kept it: indices into the scene cloud, the support's up
+    direction in the camera frame and its source, notes and the support plane (camera frame)."""
+
+    indices: NDArray[np.int64]
+    up_cam: NDArray[np.float64]
+    up_source: str
+    notes: tuple[str, ...]
+    support: SupportPlane | None
+
+
 def _extract(
     points_cam: NDArray[np.float64],
     target: NDArray[np.bool_],
@@ -349,9 +234,9 @@ def _extract(
     cfg: CaptureGraspConfig,
     timer: StageTimer,
     source_path: Path,
-) -> tuple[NDArray[np.int64], NDArray[np.float64], str, list[str], SupportPlane | None]:
-    """Indices of the target's cloud, the up direction in the camera frame and its source, notes
-    and the support plane (camera frame; see :func:`graspview.pointcloud.extract_target`)."""
+) -> _Extracted:
+    """The target's points, the up direction and the support plane in the camera frame (see
+    :func:`graspview.pointcloud.extract_target`)."""
     from graspview.pointcloud.extract import ExtractionConfig, extract_target
 
     notes: list[str] = []
@@ -407,12 +292,11 @@ def _extract(
             f"object extraction kept {kept.size} of {ex.above} target points (need "
             f"{cfg.min_object_points})",
         )
-    return kept, up_cam / np.linalg.norm(up_cam), up_source, notes, support
+    return _Extracted(kept, up_cam / np.linalg.norm(up_cam), up_source, tuple(notes), support)
 
 
-def _rgbd_cloud(
-    capture: Capture, mask: NDArray[np.bool_], cfg: CaptureGraspConfig
-) -> tuple[NDArray[np.float64], NDArray[np.uint8], NDArray[np.bool_]]:
+def _rgbd_cloud(capture: Capture, mask: NDArray[np.bool_], cfg: CaptureGraspConfig) -> _SceneCloud:
+    """The depth image's cloud (valid depth inside the workspace mask) and its target labels."""
     from graspview.pointcloud.unproject import depth_to_points
 
     depth = capture.depth
@@ -431,7 +315,8 @@ def _rgbd_cloud(
             "out of range or outside the workspace",
         )
     points = depth_to_points(depth, capture.K, valid)
-    return points, capture.images[0][valid], mask[valid]
+    source_path = capture.depth_path or capture.image_paths[0]
+    return _SceneCloud(points, capture.images[0][valid], mask[valid], 1.0, "depth", source_path)
 
 
 def _rgb_cloud(
@@ -442,16 +327,7 @@ def _rgb_cloud(
     timer: StageTimer,
     segmenter: Any = None,
     label: str = "",
-) -> tuple[
-    NDArray[np.float64],
-    NDArray[np.uint8],
-    NDArray[np.bool_],
-    float,
-    str,
-    float | None,
-    list[str],
-    list[ViewSegmentation],
-]:
+) -> _SceneCloud:
     """Fused cloud of every view in the reference camera frame (metres), target labels, scale,
     notes and the other views' segmentation records.
 
@@ -461,17 +337,57 @@ def _rgb_cloud(
     (:func:`_segment_other_views`) and the fusion votes the label over every view with a mask;
     otherwise only the reference view is segmented and the other views' points join the target
     where the fused surface's vote says so. The workspace mask (drawn on the reference image)
-    clips the reference view's points only.
+    clips the reference view's points only. Too few fused target points: :class:`EmptyTargetError`.
     """
-    from graspview.alignment import ScaleError, fit_scale, scale_for_reconstruction
-    from graspview.alignment.view_fusion import fuse_scene
     from graspview.geometry.se3 import inv_pose, transform_points
+
+    assert capture.T_base_cam is not None
+    recon = _reconstruct(capture, reconstructor, timer)
+    scale = _metric_scale(capture, recon, timer)
+    mask_grid = recon.mask_to_grid(mask)
+    assert mask_grid is not None
+    workspace_grid = recon.mask_to_grid(capture.workspace)
+    masks_grid, records = _view_masks(
+        capture, recon, scale.scale, mask_grid, segmenter, cfg, timer, label
+    )
+    fused = _fuse(capture, recon, scale.scale, masks_grid, workspace_grid, cfg, timer)
+    notes = list(scale.notes)
+    notes += [
+        f"view {r.view} ({capture.image_paths[r.view]}) left out: {r.note}"
+        for r in fused.views
+        if r.flagged
+    ]
+    points_cam = transform_points(inv_pose(capture.T_base_cam[0]), fused.points_base)
+    notes += [
+        f"view {r.view} ({r.image}) not segmented: {r.note}" for r in records if not r.segmented
+    ]
+    image_path = capture.image_paths[0]
+    if int(fused.target.sum()) < cfg.min_object_points:
+        raise EmptyTargetError(
+            image_path,
+            f"only {int(fused.target.sum())} reconstructed points fall inside the target mask",
+        )
+    return _SceneCloud(
+        points_cam,
+        fused.colors,
+        fused.target,
+        scale.scale,
+        scale.source,
+        image_path,
+        residual_m=scale.residual_m,
+        notes=tuple(notes),
+        views=tuple(records),
+    )
+
+
+def _reconstruct(capture: Capture, reconstructor: Any, timer: StageTimer) -> Any:
+    """The geometry backend's reconstruction of every view (the poses as hints); a backend that
+    cannot reconstruct them is a :class:`ReconstructionError` naming the reference image."""
     from graspview.perception.base import (
         ModelOutputError,
         ReconstructionFailedError,
         ReconstructionHints,
     )
-    from graspview.pointcloud.fusion import FusionError
 
     assert capture.T_base_cam is not None
     S = len(capture.images)
@@ -485,6 +401,26 @@ def _rgb_cloud(
                 f"the geometry backend {getattr(reconstructor, 'name', '')!r} could not "
                 f"reconstruct the {S} views: {exc}",
             ) from exc
+    return recon
+
+
+@dataclass(frozen=True)
+class _Scale:
+    """Metres per model unit, where it came from (``poses`` or the model's own), the reconstructed
+    camera motion's RMS residual against the poses (``None``: not fitted) and notes."""
+
+    scale: float
+    source: str
+    residual_m: float | None
+    notes: tuple[str, ...]
+
+
+def _metric_scale(capture: Capture, recon: Any, timer: StageTimer) -> _Scale:
+    """The reconstruction's metric scale from the poses (unless the model is metric), and a note
+    when the reconstructed camera motion disagrees with them."""
+    from graspview.alignment import ScaleError, fit_scale, scale_for_reconstruction
+
+    assert capture.T_base_cam is not None
     notes: list[str] = []
     residual = None
     with timer("scale"):
@@ -507,9 +443,22 @@ def _rgb_cloud(
                     f"the reconstructed camera motion disagrees with the poses by "
                     f"{residual * 100:.1f} cm RMS after scaling: check the poses' order and frame"
                 )
-    mask_grid = recon.mask_to_grid(mask)
-    assert mask_grid is not None
-    workspace_grid = recon.mask_to_grid(capture.workspace)
+    return _Scale(scale, source, residual, tuple(notes))
+
+
+def _view_masks(
+    capture: Capture,
+    recon: Any,
+    scale: float,
+    mask_grid: NDArray[np.bool_],
+    segmenter: Any,
+    cfg: CaptureGraspConfig,
+    timer: StageTimer,
+    label: str,
+) -> tuple[list[NDArray[np.bool_] | None], list[ViewSegmentation]]:
+    """Each view's target mask on the model grid (``None``: not segmented) and the other views'
+    segmentation records; the other views are segmented only with ``cfg.segment_views == "all"``."""
+    S = len(capture.images)
     masks_grid: list[NDArray[np.bool_] | None] = [mask_grid] + [None] * (S - 1)
     records: list[ViewSegmentation] = []
     if cfg.segment_views == "all" and S > 1 and segmenter is not None:
@@ -518,6 +467,25 @@ def _rgb_cloud(
         for r in records:
             if r.mask is not None:
                 masks_grid[r.view] = recon.mask_to_grid(r.mask.mask)
+    return masks_grid, records
+
+
+def _fuse(
+    capture: Capture,
+    recon: Any,
+    scale: float,
+    masks_grid: list[NDArray[np.bool_] | None],
+    workspace_grid: NDArray[np.bool_] | None,
+    cfg: CaptureGraspConfig,
+    timer: StageTimer,
+) -> Any:
+    """The views fused into one cloud in the base frame, the target voted over ``masks_grid``;
+    the workspace mask (on the model grid) drops the reference view's points outside it."""
+    from graspview.alignment.view_fusion import fuse_scene
+    from graspview.pointcloud.fusion import FusionError
+
+    assert capture.T_base_cam is not None
+    S = len(capture.images)
 
     def outside_workspace(s: int, points: NDArray[np.float64]) -> NDArray[np.bool_]:
         if s > 0 or workspace_grid is None:
@@ -541,13 +509,7 @@ def _rgb_cloud(
             raise ReconstructionError(
                 capture.image_paths[0], f"the {S} views could not be fused: {exc}"
             ) from exc
-    notes += [
-        f"view {r.view} ({capture.image_paths[r.view]}) left out: {r.note}"
-        for r in fused.views
-        if r.flagged
-    ]
-    points_cam = transform_points(inv_pose(capture.T_base_cam[0]), fused.points_base)
-    return points_cam, fused.colors, fused.target, scale, source, residual, notes, records
+    return fused
 
 
 def _segment_other_views(
@@ -566,6 +528,36 @@ def _segment_other_views(
     the target's projections, gets no mask and a note: one view that cannot be segmented never
     fails the capture. A malformed mask (:class:`MaskOutputError`) is such a failure too here:
     the reference view's mask, checked before, is what the capture stands on."""
+    from graspview.perception.prompt_transfer import transfer_prompts
+
+    assert capture.T_base_cam is not None
+    transferred = transfer_prompts(
+        recon,
+        scale,
+        capture.T_base_cam,
+        mask_grid,
+        min_relative_confidence=cfg.min_relative_confidence,
+        config=cfg.prompt_transfer,
+        label=label,
+    )
+    takes_depth = cfg.segment_views_depth and bool(getattr(segmenter, "accepts_depth", False))
+    return [
+        _segment_transferred(t, capture, recon, scale, segmenter, cfg, takes_depth)
+        for t in transferred
+    ]
+
+
+def _segment_transferred(
+    t: Any,
+    capture: Capture,
+    recon: Any,
+    scale: float,
+    segmenter: Any,
+    cfg: CaptureGraspConfig,
+    takes_depth: bool,
+) -> ViewSegmentation:
+    """One other view segmented from its transferred prompt ``t``, or the note why it got no mask
+    (see :func:`_segment_other_views`)."""
     from graspview.perception.base import (
         EmptyMaskError,
         InvalidPromptError,
@@ -573,52 +565,35 @@ def _segment_other_views(
         check_mask,
         confident_pixels,
     )
-    from graspview.perception.prompt_transfer import mask_agreement, transfer_prompts
+    from graspview.perception.prompt_transfer import mask_agreement
 
-    assert capture.T_base_cam is not None
     tcfg = cfg.prompt_transfer
-    transferred = transfer_prompts(
-        recon,
-        scale,
-        capture.T_base_cam,
-        mask_grid,
-        min_relative_confidence=cfg.min_relative_confidence,
-        config=tcfg,
-        label=label,
+    s, image = t.view, capture.images[t.view]
+    name = str(capture.image_paths[s])
+    if t.prompts is None:
+        return ViewSegmentation(s, name, "none", None, visible_points=0, note=t.note)
+    x0, y0, x1, y1 = (float(v) for v in t.prompts.boxes[0])
+    record = ViewSegmentation(
+        s, name, "transferred", None, box=(x0, y0, x1, y1), visible_points=t.n_visible
     )
-    takes_depth = cfg.segment_views_depth and bool(getattr(segmenter, "accepts_depth", False))
-    records = []
-    for t in transferred:
-        s, image = t.view, capture.images[t.view]
-        name = str(capture.image_paths[s])
-        if t.prompts is None:
-            records.append(ViewSegmentation(s, name, "none", None, visible_points=0, note=t.note))
-            continue
-        x0, y0, x1, y1 = (float(v) for v in t.prompts.boxes[0])
-        record = ViewSegmentation(
-            s, name, "transferred", None, box=(x0, y0, x1, y1), visible_points=t.n_visible
+    depth = None
+    if takes_depth:
+        grid_depth = recon.depth[s].astype(np.float64) * scale
+        grid_depth[~confident_pixels(recon.confidence[s], cfg.min_relative_confidence)] = 0.0
+        depth = recon.sample_to_input(grid_depth, fill=0.0)
+    try:
+        mask = _segment(segmenter, image, t.prompts, depth)
+        check_mask(mask, image.shape[:2], getattr(segmenter, "name", ""))
+    except (EmptyMaskError, InvalidPromptError, MaskOutputError) as exc:
+        return replace(record, note=f"segmentation failed: {exc}")
+    agreement = mask_agreement(mask.mask, t.uv)
+    if mask.area == 0 or agreement < tcfg.min_agreement:
+        note = (
+            f"mask left out: it holds {agreement:.0%} of the target's projections (need "
+            f"{tcfg.min_agreement:.0%}); it is of something else"
         )
-        depth = None
-        if takes_depth:
-            grid_depth = recon.depth[s].astype(np.float64) * scale
-            grid_depth[~confident_pixels(recon.confidence[s], cfg.min_relative_confidence)] = 0.0
-            depth = recon.sample_to_input(grid_depth, fill=0.0)
-        try:
-            mask = _segment(segmenter, image, t.prompts, depth)
-            check_mask(mask, image.shape[:2], getattr(segmenter, "name", ""))
-        except (EmptyMaskError, InvalidPromptError, MaskOutputError) as exc:
-            records.append(replace(record, note=f"segmentation failed: {exc}"))
-            continue
-        agreement = mask_agreement(mask.mask, t.uv)
-        if mask.area == 0 or agreement < tcfg.min_agreement:
-            note = (
-                f"mask left out: it holds {agreement:.0%} of the target's projections (need "
-                f"{tcfg.min_agreement:.0%}); it is of something else"
-            )
-            records.append(replace(record, agreement=agreement, note=note))
-            continue
-        records.append(replace(record, mask=mask, agreement=agreement))
-    return records
+        return replace(record, agreement=agreement, note=note)
+    return replace(record, mask=mask, agreement=agreement)
 
 
 def _footprint_m(
@@ -727,14 +702,60 @@ def grasp_from_capture(
     :class:`CaptureInputError` subclasses for bad input (naming the file); an empty grasp set is
     a result with a ``reason``, not an error.
     """
-    from graspview.grasping.base import GraspSet, check_planner_output
-    from graspview.perception.base import EmptyMaskError, check_mask
-
     cfg = config or CaptureGraspConfig()
     opts = backend_options or {}
     timer = StageTimer()  # stages + other = total, as an episode's (graspview.timing)
-    image, image_path = capture.images[0], capture.image_paths[0]
     mode = "rgbd" if capture.depth is not None else "rgb"
+    _check_request(capture, mode, prompt_box, prompt_point, query)
+    # 0. Every backend first: a bad name or a missing extra fails before any work.
+    built = _build_backends(mode, segmenter, planner, geometry, opts, timer)
+    backends = dict(built.labels)
+    # Posed views: do the poses belong to the images (order, inversion)? Backend-independent.
+    pose_notes = _check_pose_assignment(capture, timer) if mode == "rgb" else []
+    # 1. Prompts.
+    prompts, backends["grounding"] = _prompts(
+        capture, query, prompt_box, prompt_point, grounder, opts.get("grounding", {}), timer
+    )
+    # 2. Target mask.
+    mask = _target_mask(capture, built.segmenter, prompts, backends["segmentation"], timer)
+    # 3. Clouds in the reference camera frame.
+    if mode == "rgbd":
+        backends["geometry"] = "depth image"
+        with timer("cloud"):
+            cloud = _rgbd_cloud(capture, mask.mask, cfg)
+    else:
+        mask_in = mask.mask if capture.workspace is None else mask.mask & capture.workspace
+        cloud = _rgb_cloud(
+            capture, mask_in, built.reconstructor, cfg, timer, built.segmenter, prompts.label
+        )
+    T_base_cam0 = None if capture.T_base_cam is None else capture.T_base_cam[0]
+    target = _extract(cloud.points_cam, cloud.target, T_base_cam0, cfg, timer, cloud.source_path)
+    object_points = cloud.points_cam[target.indices]
+    # 4. Grasps.
+    grasps = _plan_grasps(
+        object_points, cloud.points_cam, target, built.planner, backends["planner"], cfg, timer
+    )
+    grasps_base = None
+    if T_base_cam0 is not None:
+        grasps_base = grasps.grasps_cam.transformed(T_base_cam0, frame="base")
+    timer.stop()
+    notes = (*capture.notes, *pose_notes, *cloud.notes, *target.notes)
+    return _result(
+        capture, mode, prompts, mask, backends, cloud, target, object_points, grasps, grasps_base,
+        notes, timer,
+    )  # fmt: skip
+
+
+def _check_request(
+    capture: Capture,
+    mode: str,
+    prompt_box: Sequence[float] | None,
+    prompt_point: Sequence[float] | None,
+    query: str | None,
+) -> None:
+    """Refuse what cannot run before anything is built: posed RGB without two posed views, no
+    prompt, or a text query beside a box or point prompt."""
+    image_path = capture.image_paths[0]
     if mode == "rgb":
         if len(capture.images) < 2 or capture.T_base_cam is None:
             raise CaptureInputError(
@@ -752,115 +773,148 @@ def grasp_from_capture(
         )
     if query is not None and n_prompts > 1:
         raise PromptError(image_path, "--query cannot be combined with a box or point prompt")
-    backends: dict[str, str] = {}
 
-    # 0. Every backend first: a bad name or a missing extra fails before any work.
+
+@dataclass(frozen=True)
+class _Backends:
+    """The run's backends (``reconstructor``: posed views only) and their labels by stage, in the
+    order grasps.json lists them."""
+
+    segmenter: Any
+    reconstructor: Any | None
+    planner: Any
+    labels: dict[str, str]
+
+
+def _build_backends(
+    mode: str,
+    segmenter: str | Any,
+    planner: str | Any,
+    geometry: str | Any,
+    opts: dict[str, dict[str, Any]],
+    timer: StageTimer,
+) -> _Backends:
+    """Build (or take as they are) the segmenter, the geometry backend and the planner."""
+    labels: dict[str, str] = {}
     with timer("backends"):  # building them imports their libraries: the first call's cost
-        seg_backend, backends["segmentation"] = _backend("segmentation", segmenter, opts)
+        seg_backend, labels["segmentation"] = _backend("segmentation", segmenter, opts)
         recon_backend = None
         if mode == "rgb":
-            recon_backend, backends["geometry"] = _backend("geometry", geometry, opts)
-        planner_opts = dict(opts.get("planner", {}))
-        if (
-            planner in ("antipodal", "contact-graspnet")
-            and mode == "rgb"
-            and "config" not in planner_opts
-        ):
-            from graspview.grasping.antipodal import AntipodalConfig
+            recon_backend, labels["geometry"] = _backend("geometry", geometry, opts)
+        planner_opts = _planner_options(planner, mode, opts)
+        plan_backend, labels["planner"] = _backend("planner", planner, {"planner": planner_opts})
+    return _Backends(seg_backend, recon_backend, plan_backend, labels)
 
-            # Free-space carving assumes one view from the camera origin; this cloud is fused.
-            no_carving = AntipodalConfig(carve_seen_free_space=False)
-            if planner == "antipodal":
-                planner_opts["config"] = no_carving
-            else:
-                from graspview.grasping.contact_graspnet import ContactGraspNetConfig
 
-                planner_opts["config"] = ContactGraspNetConfig(shared=no_carving)
-        plan_backend, backends["planner"] = _backend("planner", planner, {"planner": planner_opts})
+def _planner_options(
+    planner: str | Any, mode: str, opts: dict[str, dict[str, Any]]
+) -> dict[str, Any]:
+    """The planner's options; on posed views, a default config without free-space carving for the
+    planners that carve."""
+    planner_opts = dict(opts.get("planner", {}))
+    if (
+        planner in ("antipodal", "contact-graspnet")
+        and mode == "rgb"
+        and "config" not in planner_opts
+    ):
+        from graspview.grasping.antipodal import AntipodalConfig
 
-    # Posed views: do the poses belong to the images (order, inversion)? Backend-independent.
-    pose_notes = _check_pose_assignment(capture, timer) if mode == "rgb" else []
+        # Free-space carving assumes one view from the camera origin; this cloud is fused.
+        no_carving = AntipodalConfig(carve_seen_free_space=False)
+        if planner == "antipodal":
+            planner_opts["config"] = no_carving
+        else:
+            from graspview.grasping.contact_graspnet import ContactGraspNetConfig
 
-    # 1. Prompts.
+            planner_opts["config"] = ContactGraspNetConfig(shared=no_carving)
+    return planner_opts
+
+
+def _prompts(
+    capture: Capture,
+    query: str | None,
+    prompt_box: Sequence[float] | None,
+    prompt_point: Sequence[float] | None,
+    grounder: str | Any | None,
+    grounding_options: dict[str, Any],
+    timer: StageTimer,
+) -> tuple[Any, str]:
+    """The target's prompts in the reference image and their label: a grounder's for a text
+    query, the user's box or point otherwise."""
+    image_path = capture.image_paths[0]
     with timer("prompt"):
         if query is not None:
             if not query.strip():
                 raise PromptError(image_path, "--query is empty")
-            prompts, backends["grounding"] = _ground(
-                image, image_path, query, grounder, opts.get("grounding", {})
-            )
-        else:
-            prompts = make_prompts(image_path, capture.hw, prompt_box, prompt_point)
-            backends["grounding"] = "user prompt"
+            return _ground(capture.images[0], image_path, query, grounder, grounding_options)
+        return make_prompts(image_path, capture.hw, prompt_box, prompt_point), "user prompt"
 
-    # 2. Target mask.
+
+def _target_mask(
+    capture: Capture, segmenter: Any, prompts: Any, label: str, timer: StageTimer
+) -> Any:
+    """The reference view's target mask from the prompts: well formed, not empty, and inside the
+    workspace mask where there is one."""
+    from graspview.perception.base import EmptyMaskError, check_mask
+
+    image_path = capture.image_paths[0]
     with timer("segmentation"):
         try:
-            mask = _segment(seg_backend, image, prompts, capture.depth)
+            mask = _segment(segmenter, capture.images[0], prompts, capture.depth)
         except EmptyMaskError as exc:
             raise EmptyTargetError(
                 image_path, f"segmentation found no target inside the prompt: {exc}"
             ) from exc
-    check_mask(mask, capture.hw, backends["segmentation"])
+    check_mask(mask, capture.hw, label)
     if mask.area == 0:
         raise EmptyTargetError(image_path, "the segmenter returned an empty target mask")
-    target_mask = mask.mask
-    if capture.workspace is not None and not (target_mask & capture.workspace).any():
+    if capture.workspace is not None and not (mask.mask & capture.workspace).any():
         raise EmptyTargetError(
             capture.workspace_path, "the target mask lies entirely outside the workspace mask"
         )
+    return mask
 
-    views = [ViewSegmentation(0, str(image_path), prompts.source or "user", mask)]
 
-    # 3. Clouds in the reference camera frame.
-    notes = [*capture.notes, *pose_notes]
-    residual = None
-    if mode == "rgbd":
-        backends["geometry"] = "depth image"
-        with timer("cloud"):
-            scene, colors, target = _rgbd_cloud(capture, target_mask, cfg)
-        scale, scale_source = 1.0, "depth"
-        source_path = capture.depth_path or image_path
-    else:
-        mask_in = target_mask if capture.workspace is None else target_mask & capture.workspace
-        scene, colors, target, scale, scale_source, residual, more, others = _rgb_cloud(
-            capture, mask_in, recon_backend, cfg, timer, seg_backend, prompts.label
-        )
-        notes += more
-        views += others
-        notes += [
-            f"view {r.view} ({r.image}) not segmented: {r.note}" for r in others if not r.segmented
-        ]
-        source_path = image_path
-        if int(target.sum()) < cfg.min_object_points:
-            raise EmptyTargetError(
-                image_path,
-                f"only {int(target.sum())} reconstructed points fall inside the target mask",
-            )
-    T_base_cam0 = None if capture.T_base_cam is None else capture.T_base_cam[0]
-    kept, up_cam, up_source, more, support = _extract(
-        scene, target, T_base_cam0, cfg, timer, source_path
-    )
-    notes += more
-    object_points = scene[kept]
+@dataclass(frozen=True)
+class _Grasps:
+    """The planner's grasps, which of them the final collision check flagged, the kept ones (best
+    first) and why there are none (empty when there are)."""
 
-    # 4. Grasps.
-    gravity_cam = -up_cam
-    width_note, refuse = _width_reason(_footprint_m(object_points, up_cam), plan_backend)
+    planned: Any  # graspview.grasping.base.GraspSet
+    colliding: NDArray[np.bool_]
+    grasps_cam: Any
+    reason: str
+
+
+def _plan_grasps(
+    object_points: NDArray[np.float64],
+    scene: NDArray[np.float64],
+    target: _Extracted,
+    planner: Any,
+    label: str,
+    cfg: CaptureGraspConfig,
+    timer: StageTimer,
+) -> _Grasps:
+    """Grasps on the object's points (none when its footprint is wider than the gripper opens),
+    then the final collision check against the full-density scene cloud."""
+    from graspview.grasping.base import GraspSet, check_planner_output
+
+    gravity_cam = -target.up_cam
+    width_note, refuse = _width_reason(_footprint_m(object_points, target.up_cam), planner)
     with timer("plan"):
         if refuse:
             planned = GraspSet.empty(width_note)
         else:
-            planned = plan_backend.plan(
+            planned = planner.plan(
                 object_points,
                 scene,
                 rng=np.random.default_rng(cfg.seed),
                 approach_hint_cam=gravity_cam,
                 gravity_cam=gravity_cam,
             )
-    check_planner_output(planned, backends["planner"])
+    check_planner_output(planned, label)
     with timer("collision"):
-        colliding = _final_collision_check(planned, scene, cfg, support)
+        colliding = _final_collision_check(planned, scene, cfg, target.support)
     grasps_cam = planned[~colliding] if len(planned) else planned
     if len(planned) and not np.any(~colliding):
         grasps_cam = GraspSet.empty(
@@ -874,37 +928,53 @@ def grasp_from_capture(
             reason = f"{width_note}: {reason}"
     else:
         grasps_cam = grasps_cam.sorted()
-    grasps_base = None
-    if T_base_cam0 is not None:
-        grasps_base = grasps_cam.transformed(T_base_cam0, frame="base")
-    timer.stop()
+    return _Grasps(planned, colliding, grasps_cam, reason)
+
+
+def _result(
+    capture: Capture,
+    mode: str,
+    prompts: Any,
+    mask: Any,
+    backends: dict[str, str],
+    cloud: _SceneCloud,
+    target: _Extracted,
+    object_points: NDArray[np.float64],
+    grasps: _Grasps,
+    grasps_base: Any | None,
+    notes: tuple[str, ...],
+    timer: StageTimer,
+) -> CaptureGraspResult:
+    """The run's result from its steps' outputs (the timer stopped)."""
+    image_path = capture.image_paths[0]
+    reference = ViewSegmentation(0, str(image_path), prompts.source or "user", mask)
     return CaptureGraspResult(
         mode=mode,
-        image=image,
+        image=capture.images[0],
         image_path=image_path,
         K=capture.K,
-        T_base_cam=T_base_cam0,
+        T_base_cam=None if capture.T_base_cam is None else capture.T_base_cam[0],
         prompts=prompts,
         mask=mask,
-        scene_points_cam=scene,
-        scene_colors=colors,
+        scene_points_cam=cloud.points_cam,
+        scene_colors=cloud.colors,
         object_points_cam=object_points,
-        up_cam=up_cam,
-        up_source=up_source,
-        grasps_cam=grasps_cam,
+        up_cam=target.up_cam,
+        up_source=target.up_source,
+        grasps_cam=grasps.grasps_cam,
         grasps_base=grasps_base,
-        reason=reason,
-        n_planned=len(planned),
-        n_colliding=int(colliding.sum()),
-        scale=scale,
-        scale_source=scale_source,
+        reason=grasps.reason,
+        n_planned=len(grasps.planned),
+        n_colliding=int(grasps.colliding.sum()),
+        scale=cloud.scale,
+        scale_source=cloud.scale_source,
         backends=backends,
         timings_ms=timer.as_dict(),
-        notes=tuple(notes),
-        scale_residual_m=residual,
+        notes=notes,
+        scale_residual_m=cloud.residual_m,
         inputs=_input_record(capture),
-        support_cam=support,
-        views=tuple(views),
+        support_cam=target.support,
+        views=(reference, *cloud.views),
     )
 
 
@@ -930,7 +1000,7 @@ def _input_record(capture: Capture) -> dict[str, str]:
 
 
 # ------------------------------------------------------------------------------------------------
-# Outputs and the CLI body
+# Outputs
 
 
 def grasps_json(result: CaptureGraspResult) -> dict[str, Any]:
@@ -1017,86 +1087,3 @@ def _dump_json(payload: dict[str, Any]) -> str:
             text = json.dumps(value)
         items.append(f"  {json.dumps(key)}: {text}")
     return "{\n" + ",\n".join(items) + "\n}\n"
-
-
-def grasp_command(
-    rgb: list[Path],
-    depth: Path | None,
-    depth_scale: float,
-    intrinsics: Path | None,
-    poses: Path | None,
-    prompt_box: Sequence[float] | None,
-    prompt_point: Sequence[float] | None,
-    query: str | None,
-    segmenter: str,
-    planner: str,
-    geometry: str,
-    workspace_mask: Path | None,
-    force: bool,
-    out: Path,
-    *,
-    grounder: str | None = None,
-    backend_options: dict[str, dict[str, Any]] | None = None,
-    quiet: bool = False,
-    config: CaptureGraspConfig | None = None,
-) -> int:
-    """The body of ``graspview grasp``; returns the exit code.
-
-    0: grasps found and written; 1: inputs fine but no collision-free grasp (outputs written with
-    the reason), or a backend returned malformed output (nothing written); 2: bad input, or an
-    unusable ``--out`` (the message, naming the file, goes to stderr; nothing written). Anything
-    else reaches the CLI's boundary (exit 3, the traceback in a log file).
-    """
-    from graspview.errors import GraspViewError
-    from graspview.outputs import check_not_overwriting, check_output_dir
-
-    def say(message: str) -> None:
-        if not quiet:
-            print(message, file=sys.stderr)
-
-    try:
-        inputs = [*rgb, depth, intrinsics, poses, workspace_mask]
-        check_output_dir(out)
-        check_not_overwriting(out, GRASP_OUTPUTS, [p for p in inputs if p is not None])
-        capture = load_capture(
-            rgb,
-            intrinsics=intrinsics,
-            depth=depth,
-            depth_scale=depth_scale,
-            poses=poses,
-            workspace_mask=workspace_mask,
-            force=force,
-        )
-        result = grasp_from_capture(
-            capture,
-            prompt_box=prompt_box,
-            prompt_point=prompt_point,
-            query=query,
-            segmenter=segmenter,
-            planner=planner,
-            geometry=geometry,
-            grounder=grounder,
-            backend_options=backend_options,
-            config=config,
-        )
-    except GraspViewError as exc:  # bad input, a missing extra, a backend's malformed output
-        say(f"error: {exc}")
-        return int(getattr(exc, "exit_code", EXIT_BAD_INPUT))
-    try:
-        paths = write_outputs(result, out)
-    except (GraspViewError, OSError) as exc:  # a full disk, --out removed meanwhile
-        say(f"error: nothing written to {out}: {exc}")
-        return EXIT_BAD_INPUT
-    if result.ok:
-        best = result.grasps_cam[0]
-        t = best.translations[0]
-        say(
-            f"{len(result.grasps_cam)} grasps on {len(result.object_points_cam)} object points; "
-            f"best: score {best.scores[0]:.3f}, width {best.widths[0] * 1000:.0f} mm, "
-            f"at ({t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}) m in the camera frame; "
-            f"{result.timings_ms['total']:.0f} ms"
-        )
-    else:
-        say(f"no grasp: {result.reason}")
-    say(f"wrote {', '.join(str(p) for p in paths.values())}")
-    return EXIT_OK if result.ok else EXIT_NO_GRASP
