@@ -328,6 +328,129 @@ def _perpendicular_basis(
     return u, v
 
 
+def _use_object_axes(
+    pts: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    approach: NDArray[np.float64],
+    closing: NDArray[np.float64],
+    gravity: NDArray[np.float64],
+) -> None:
+    """Put the object's own horizontal axes among the top-down approaches' ``closing`` axes."""
+    # For the top-down approaches, use the object's own horizontal axes: the two dominant
+    # directions of the side-wall normals (a box's faces) and the footprint's principal
+    # axes (an elongated object wants closing across). Each replaces the nearest of the
+    # uniformly sampled axes.
+    g = gravity / np.linalg.norm(gravity)
+    gu, gv = _perpendicular_basis(g[None, :])
+    gu, gv = gu[0], gv[0]
+    foot = np.c_[pts @ gu, pts @ gv]
+    _, vecs = np.linalg.eigh(np.cov(foot.T))
+    axes_2d = [vecs[:, 1], vecs[:, 0]]
+    n_h = np.c_[normals @ gu, normals @ gv]
+    wall = np.linalg.norm(n_h, axis=1) > 0.7
+    if int(wall.sum()) >= 10:
+        ang = np.mod(np.arctan2(n_h[wall, 1], n_h[wall, 0]), np.pi)
+        hist, edges = np.histogram(ang, bins=36, range=(0.0, np.pi))
+        for b in np.argsort(-hist)[:2]:
+            if hist[b] > 0:
+                a = 0.5 * (edges[b] + edges[b + 1])
+                axes_2d.insert(0, np.array([np.cos(a), np.sin(a)]))
+    is_down = np.flatnonzero(approach @ g > np.cos(np.deg2rad(1.0)))
+    replaced = np.zeros((is_down.size, closing.shape[1]), dtype=bool)
+    for a2 in axes_2d[: closing.shape[1]]:
+        axis3 = a2[0] * gu + a2[1] * gv
+        align = np.abs(closing[is_down] @ axis3)
+        align[replaced] = -1.0
+        best = np.argmax(align, axis=1)
+        closing[is_down, best] = axis3
+        replaced[np.arange(is_down.size), best] = True
+
+
+@njit(cache=True)
+def _pad_window_extent(
+    points: NDArray[np.float64],
+    R: NDArray[np.float64],
+    cx: float,
+    cy: float,
+    cz: float,
+    x_lo: float,
+    x_hi: float,
+    half_height: float,
+    half_open: float,
+    reach_sq: float,
+) -> tuple[int, float, float, float, float]:
+    """Points inside one candidate's open pad window: count, sums of x and z, y range."""
+    y_min = 1e9
+    y_max = -1e9
+    count = 0
+    sum_x = 0.0
+    sum_z = 0.0
+    for i in range(points.shape[0]):
+        dx = points[i, 0] - cx
+        dy = points[i, 1] - cy
+        dz = points[i, 2] - cz
+        if dx * dx + dy * dy + dz * dz > reach_sq:
+            continue
+        lx = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz
+        if lx < x_lo or lx > x_hi:
+            continue
+        lz = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz
+        if lz < -half_height or lz > half_height:
+            continue
+        ly = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
+        if ly < -half_open or ly > half_open:
+            continue
+        count += 1
+        sum_x += lx
+        sum_z += lz
+        if ly < y_min:
+            y_min = ly
+        if ly > y_max:
+            y_max = ly
+    return count, sum_x, sum_z, y_min, y_max
+
+
+@njit(cache=True)
+def _extreme_contact_alignment(
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    R: NDArray[np.float64],
+    cx: float,
+    cy: float,
+    cz: float,
+    x_lo: float,
+    x_hi: float,
+    half_height: float,
+    reach_sq: float,
+    y_min: float,
+    y_max: float,
+    band: float,
+) -> float:
+    """Antipodality of one candidate: the worse of the best-aligned normals at its two extremes."""
+    # Antipodality: how well the normals at each extreme contact line up with the closing axis.
+    lo_best = 0.0
+    hi_best = 0.0
+    for i in range(points.shape[0]):
+        dx = points[i, 0] - cx
+        dy = points[i, 1] - cy
+        dz = points[i, 2] - cz
+        if dx * dx + dy * dy + dz * dz > reach_sq:
+            continue
+        lx = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz
+        lz = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz
+        if lx < x_lo or lx > x_hi or lz < -half_height or lz > half_height:
+            continue
+        ly = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
+        ny = abs(R[0, 1] * normals[i, 0] + R[1, 1] * normals[i, 1] + R[2, 1] * normals[i, 2])
+        # The best-aligned normal near each extreme: PCA normals at edges of thin parts mix in
+        # the adjacent face, so a mean would reject good edge contacts.
+        if y_min <= ly <= y_min + band and ny > lo_best:
+            lo_best = ny
+        if y_max - band <= ly <= y_max and ny > hi_best:
+            hi_best = ny
+    return min(lo_best, hi_best)
+
+
 @njit(cache=True)
 def _evaluate_candidates(
     points: NDArray[np.float64],
@@ -361,33 +484,9 @@ def _evaluate_candidates(
     for c in range(n_cand):
         R = rotations[c]
         cx, cy, cz = centres[c, 0], centres[c, 1], centres[c, 2]
-        y_min = 1e9
-        y_max = -1e9
-        count = 0
-        sum_x = 0.0
-        sum_z = 0.0
-        for i in range(points.shape[0]):
-            dx = points[i, 0] - cx
-            dy = points[i, 1] - cy
-            dz = points[i, 2] - cz
-            if dx * dx + dy * dy + dz * dz > reach_sq:
-                continue
-            lx = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz
-            if lx < x_lo or lx > x_hi:
-                continue
-            lz = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz
-            if lz < -half_height or lz > half_height:
-                continue
-            ly = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
-            if ly < -half_open or ly > half_open:
-                continue
-            count += 1
-            sum_x += lx
-            sum_z += lz
-            if ly < y_min:
-                y_min = ly
-            if ly > y_max:
-                y_max = ly
+        count, sum_x, sum_z, y_min, y_max = _pad_window_extent(
+            points, R, cx, cy, cz, x_lo, x_hi, half_height, half_open, reach_sq
+        )
         if count < min_points:
             status[c] = _FEW_POINTS
             continue
@@ -398,28 +497,9 @@ def _evaluate_candidates(
         shift[c] = 0.5 * (y_min + y_max)
         if not with_contacts:
             continue
-        # Antipodality: how well the normals at each extreme contact line up with the closing axis.
-        lo_best = 0.0
-        hi_best = 0.0
-        for i in range(points.shape[0]):
-            dx = points[i, 0] - cx
-            dy = points[i, 1] - cy
-            dz = points[i, 2] - cz
-            if dx * dx + dy * dy + dz * dz > reach_sq:
-                continue
-            lx = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz
-            lz = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz
-            if lx < x_lo or lx > x_hi or lz < -half_height or lz > half_height:
-                continue
-            ly = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
-            ny = abs(R[0, 1] * normals[i, 0] + R[1, 1] * normals[i, 1] + R[2, 1] * normals[i, 2])
-            # The best-aligned normal near each extreme: PCA normals at edges of thin parts mix in
-            # the adjacent face, so a mean would reject good edge contacts.
-            if y_min <= ly <= y_min + band and ny > lo_best:
-                lo_best = ny
-            if y_max - band <= ly <= y_max and ny > hi_best:
-                hi_best = ny
-        antipodal[c] = min(lo_best, hi_best)
+        antipodal[c] = _extreme_contact_alignment(
+            points, normals, R, cx, cy, cz, x_lo, x_hi, half_height, reach_sq, y_min, y_max, band
+        )
         mid_x = 0.5 * (x_lo + x_hi)
         half_x = 0.5 * (x_hi - x_lo)
         off_x = abs(sum_x / count - mid_x) / half_x
@@ -468,6 +548,33 @@ def centre_between_pads(
         False,
     )
     return status == _OK, t + shift[:, None] * R[:, :, 1], extent
+
+
+@dataclass(frozen=True)
+class _ObjectModel:
+    """The object as the planner models it: its downsampled points with normals, the solid (those
+    plus the completed unseen volume, with normals) and, with gravity known, the support under it
+    (``floor``: its height along ``-gravity``; ``plane``: None where it was not seen)."""
+
+    pts: NDArray[np.float64]
+    normals: NDArray[np.float64]
+    solid: NDArray[np.float64]
+    solid_normals: NDArray[np.float64]
+    gravity: NDArray[np.float64] | None
+    floor: float | None
+    plane: SupportPlane | None
+
+
+@dataclass(frozen=True)
+class _Evaluated:
+    """The candidates that passed both evaluation passes, re-centred between the pads: frames,
+    pad centres, the object's extent along the closing axis, antipodality and centring."""
+
+    rotations: NDArray[np.float64]
+    centres: NDArray[np.float64]
+    extent_y: NDArray[np.float64]
+    antipodal: NDArray[np.float64]
+    centring: NDArray[np.float64]
 
 
 class AntipodalPlanner:
@@ -547,34 +654,7 @@ class AntipodalPlanner:
             + np.sin(angles)[None, :, None] * v[:, None, :]
         )
         if gravity is not None:
-            # For the top-down approaches, use the object's own horizontal axes: the two dominant
-            # directions of the side-wall normals (a box's faces) and the footprint's principal
-            # axes (an elongated object wants closing across). Each replaces the nearest of the
-            # uniformly sampled axes.
-            g = gravity / np.linalg.norm(gravity)
-            gu, gv = _perpendicular_basis(g[None, :])
-            gu, gv = gu[0], gv[0]
-            foot = np.c_[pts @ gu, pts @ gv]
-            _, vecs = np.linalg.eigh(np.cov(foot.T))
-            axes_2d = [vecs[:, 1], vecs[:, 0]]
-            n_h = np.c_[normals @ gu, normals @ gv]
-            wall = np.linalg.norm(n_h, axis=1) > 0.7
-            if int(wall.sum()) >= 10:
-                ang = np.mod(np.arctan2(n_h[wall, 1], n_h[wall, 0]), np.pi)
-                hist, edges = np.histogram(ang, bins=36, range=(0.0, np.pi))
-                for b in np.argsort(-hist)[:2]:
-                    if hist[b] > 0:
-                        a = 0.5 * (edges[b] + edges[b + 1])
-                        axes_2d.insert(0, np.array([np.cos(a), np.sin(a)]))
-            is_down = np.flatnonzero(approach @ g > np.cos(np.deg2rad(1.0)))
-            replaced = np.zeros((is_down.size, closing.shape[1]), dtype=bool)
-            for a2 in axes_2d[: closing.shape[1]]:
-                axis3 = a2[0] * gu + a2[1] * gv
-                align = np.abs(closing[is_down] @ axis3)
-                align[replaced] = -1.0
-                best = np.argmax(align, axis=1)
-                closing[is_down, best] = axis3
-                replaced[np.arange(is_down.size), best] = True
+            _use_object_axes(pts, normals, approach, closing, gravity)
         depths = np.asarray(cfg.surface_depths)
         n_a, n_c, n_d = n_anchor, cfg.n_closing_axes, depths.size
         app = np.broadcast_to(approach[:, None, None, :], (n_a, n_c, n_d, 3)).reshape(-1, 3)
@@ -613,10 +693,25 @@ class AntipodalPlanner:
         unseen volume under the observed surface is taken as occupied (see
         :func:`complete_to_support`).
         """
-        cfg, geo = self.config, self.geometry
         rng = np.random.default_rng(0) if rng is None else rng
         obj = check_points(object_points_cam, "object_points_cam", allow_empty=True)
         scene = check_points(scene_points_cam, "scene_points_cam", allow_empty=True)
+        pts = self._object_points(obj, rng)
+        if isinstance(pts, GraspSet):
+            return pts
+        model = self._object_model(pts, obj, scene, gravity_cam, rng)
+        rotations, centres = self._candidates(model, rng)
+        evaluated = self._evaluate(model, rotations, centres, rng)
+        if isinstance(evaluated, GraspSet):
+            return evaluated
+        cands = self._scored(model, evaluated, approach_hint_cam)
+        return self._collision_free(cands, model, scene)
+
+    def _object_points(
+        self, obj: NDArray[np.float64], rng: np.random.Generator
+    ) -> NDArray[np.float64] | GraspSet:
+        """The object cloud downsampled for planning, or an empty set saying why there is none."""
+        cfg = self.config
         if obj.shape[0] < MIN_OBJECT_POINTS:
             return GraspSet.empty(
                 f"too_few_points: {obj.shape[0]} object points (need >= {MIN_OBJECT_POINTS})"
@@ -632,6 +727,18 @@ class AntipodalPlanner:
         extent = np.ptp(pts, axis=0)
         if float(np.max(extent)) < 0.004:
             return GraspSet.empty("degenerate_object: the object points span less than 4 mm")
+        return pts
+
+    def _object_model(
+        self,
+        pts: NDArray[np.float64],
+        obj: NDArray[np.float64],
+        scene: NDArray[np.float64],
+        gravity_cam: NDArray[np.float64] | None,
+        rng: np.random.Generator,
+    ) -> _ObjectModel:
+        """Normals, gravity, the support under the object and the solid completed down to it."""
+        cfg = self.config
         normals = estimate_normals(pts, cfg.normal_neighbours)
         solid, solid_normals = pts, normals
         gravity = None
@@ -663,19 +770,31 @@ class AntipodalPlanner:
             )
             solid = np.concatenate([pts, added])
             solid_normals = np.concatenate([normals, added_normals])
+        return _ObjectModel(pts, normals, solid, solid_normals, gravity, floor, plane)
 
-        R_pair, c_pair = self._pair_candidates(pts, normals, rng)
+    def _candidates(
+        self, model: _ObjectModel, rng: np.random.Generator
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Pair candidates, then surface candidates: rotations (N, 3, 3) and pad centres (N, 3)."""
+        cfg, plane = self.config, model.plane
+        R_pair, c_pair = self._pair_candidates(model.pts, model.normals, rng)
         # Fingertips stay above the support's noise too, not only above its fitted plane.
         clearance = cfg.tip_clearance if plane is None else max(cfg.tip_clearance, 0.5 * plane.band)
-        R_surf, c_surf = self._surface_candidates(pts, normals, rng, gravity, floor, clearance)
-
+        R_surf, c_surf = self._surface_candidates(
+            model.pts, model.normals, rng, model.gravity, model.floor, clearance
+        )
         rotations = np.ascontiguousarray(np.concatenate([R_pair, R_surf]))
         centres = np.ascontiguousarray(np.concatenate([c_pair, c_surf]))
+        return rotations, centres
 
+    def _pad_window(self) -> tuple[float, float, float, float, float, int, float]:
+        """The evaluator's window and limits: the pads' x range, half breadth and half opening,
+        the widest extent that fits, the fewest points between the pads and the contact band."""
+        cfg, geo = self.config, self.geometry
         depth = geo.pad_centre_behind_tip
         x_hi = depth
         x_lo = depth - geo.pad_length
-        evaluate_args = (
+        return (
             x_lo,
             x_hi,
             geo.finger_half_breadth,
@@ -684,12 +803,56 @@ class AntipodalPlanner:
             cfg.min_region_points,
             cfg.contact_band,
         )
-        solid_c = np.ascontiguousarray(solid)
-        solid_n = np.ascontiguousarray(solid_normals)
+
+    def _evaluate(
+        self,
+        model: _ObjectModel,
+        rotations: NDArray[np.float64],
+        centres: NDArray[np.float64],
+        rng: np.random.Generator,
+    ) -> _Evaluated | GraspSet:
+        """Both evaluation passes: the candidates that pass, or an empty set saying why none did."""
+        evaluate_args = self._pad_window()
+        solid_c = np.ascontiguousarray(model.solid)
+        solid_n = np.ascontiguousarray(model.solid_normals)
         # Coarse-to-fine: every candidate is first evaluated on a subsample (rough extent to
         # re-centre, rough antipodality and centring); only the most promising ones are evaluated
         # again on all points, re-centred (the first window may have cut the object off).
-        cos_cone = np.cos(np.arctan(cfg.friction_coef))
+        cos_cone = np.cos(np.arctan(self.config.friction_coef))
+        status, shift = self._coarse_pass(
+            solid_c, solid_n, rotations, centres, evaluate_args, cos_cone, rng
+        )
+        centres = np.ascontiguousarray(centres + shift[:, None] * rotations[:, :, 1])
+        first_ok = status == _OK
+        status2, extent_y, _, antip, centring = _evaluate_candidates(
+            solid_c, solid_n, rotations[first_ok], centres[first_ok], *evaluate_args, True
+        )
+        status[first_ok] = status2
+        antip_all = np.zeros(status.size)
+        antip_all[first_ok] = antip
+        outside_cone = (status == _OK) & (antip_all < cos_cone)
+        status[outside_cone] = _OUTSIDE_CONE
+        valid = status == _OK
+        if not np.any(valid):
+            return self._none_valid(status)
+        ok_local = valid[first_ok]
+        idx = np.flatnonzero(valid)
+        return _Evaluated(
+            rotations[idx], centres[idx], extent_y[ok_local], antip[ok_local], centring[ok_local]
+        )
+
+    def _coarse_pass(
+        self,
+        solid_c: NDArray[np.float64],
+        solid_n: NDArray[np.float64],
+        rotations: NDArray[np.float64],
+        centres: NDArray[np.float64],
+        evaluate_args: tuple[float, float, float, float, float, int, float],
+        cos_cone: float,
+        rng: np.random.Generator,
+    ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """Every candidate on a subsample, all but the most promising pruned: status, y shift."""
+        cfg = self.config
         pick = np.arange(solid_c.shape[0])
         if pick.size > cfg.coarse_points:
             pick = np.sort(rng.choice(pick.size, cfg.coarse_points, replace=False))
@@ -716,36 +879,32 @@ class AntipodalPlanner:
             )
             dropped = promising[np.argsort(-prelim, kind="stable")[n_fine:]]
             status[dropped] = _PRUNED
-        centres = np.ascontiguousarray(centres + shift[:, None] * rotations[:, :, 1])
-        first_ok = status == _OK
-        status2, extent_y, _, antip, centring = _evaluate_candidates(
-            solid_c, solid_n, rotations[first_ok], centres[first_ok], *evaluate_args, True
-        )
-        status[first_ok] = status2
-        antip_all = np.zeros(status.size)
-        antip_all[first_ok] = antip
-        outside_cone = (status == _OK) & (antip_all < cos_cone)
-        status[outside_cone] = _OUTSIDE_CONE
-        valid = status == _OK
-        if not np.any(valid):
-            counts = {name: int(np.sum(status == code)) for code, name in _STATUS_NAMES.items()}
-            detail = ", ".join(f"{n} {name}" for name, n in counts.items() if n)
-            if counts["too wide"] > 0:
-                return GraspSet.empty(
-                    f"too_wide: no candidate fits the {geo.max_width * 1000:.0f} mm opening with "
-                    f"clearance and contacts in the friction cone ({detail})"
-                )
+        return status, shift
+
+    def _none_valid(self, status: NDArray[np.int64]) -> GraspSet:
+        """The empty set when no candidate passed, its reason counting why each one failed."""
+        counts = {name: int(np.sum(status == code)) for code, name in _STATUS_NAMES.items()}
+        detail = ", ".join(f"{n} {name}" for name, n in counts.items() if n)
+        if counts["too wide"] > 0:
             return GraspSet.empty(
-                f"no_contact: no candidate closes on enough object points ({detail})"
+                f"too_wide: no candidate fits the {self.geometry.max_width * 1000:.0f} mm opening "
+                f"with clearance and contacts in the friction cone ({detail})"
             )
-        ok_local = valid[first_ok]
-        extent_y, antip, centring = extent_y[ok_local], antip[ok_local], centring[ok_local]
-        idx = np.flatnonzero(valid)
-        R = rotations[idx]
-        centre = centres[idx]
+        return GraspSet.empty(f"no_contact: no candidate closes on enough object points ({detail})")
+
+    def _scored(
+        self,
+        model: _ObjectModel,
+        evaluated: _Evaluated,
+        approach_hint_cam: NDArray[np.float64] | None,
+    ) -> GraspSet:
+        """The evaluated candidates as grasp rows, best score first."""
+        cfg, geo = self.config, self.geometry
+        R = evaluated.rotations
+        centre = evaluated.centres
         approach = R[:, :, 0]
         # Balance: the closing line should pass near the centre of mass (less torque to slip).
-        com_offset = solid.mean(axis=0) - centre
+        com_offset = model.solid.mean(axis=0) - centre
         com_perp = com_offset - np.sum(com_offset * R[:, :, 1], axis=1, keepdims=True) * R[:, :, 1]
         balance = np.exp(-np.sum(com_perp**2, axis=1) / (2.0 * cfg.balance_sigma**2))
         if approach_hint_cam is None:
@@ -756,22 +915,27 @@ class AntipodalPlanner:
             hint = hint / max(float(np.linalg.norm(hint)), 1e-12)
             approach_term = np.clip(approach @ hint, 0.0, 1.0)
         score = (
-            cfg.weight_antipodal * antip
-            + cfg.weight_centring * centring
+            cfg.weight_antipodal * evaluated.antipodal
+            + cfg.weight_centring * evaluated.centring
             + cfg.weight_balance * balance
             + cfg.weight_approach * approach_term
         )
-        widths = np.minimum(extent_y + 2.0 * cfg.width_clearance, geo.max_width)
-        cands = GraspSet.from_arrays(
+        widths = np.minimum(evaluated.extent_y + 2.0 * cfg.width_clearance, geo.max_width)
+        return GraspSet.from_arrays(
             score,
             widths,
             R,
             centre,
             heights=2.0 * geo.finger_half_breadth,
-            depths=depth,
+            depths=geo.pad_centre_behind_tip,
             frame="cam",
         ).sorted()
 
+    def _collision_free(
+        self, cands: GraspSet, model: _ObjectModel, scene: NDArray[np.float64]
+    ) -> GraspSet:
+        """The distinct candidates, best first, whose open gripper clears the scene and support."""
+        cfg, geo, solid, plane = self.config, self.geometry, model.solid, model.plane
         # Collision against the scene (and the object itself: fingers must not land on it).
         lo = solid.min(axis=0) - cfg.scene_crop_margin
         hi = solid.max(axis=0) + cfg.scene_crop_margin
