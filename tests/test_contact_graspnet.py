@@ -287,7 +287,7 @@ def test_a_region_larger_than_the_network_input_is_subsampled_and_reported(small
 def _trial(planner, kind: str, seed: int):
     os.environ.setdefault("MUJOCO_GL", "egl")
     pytest.importorskip("mujoco")
-    from graspview.grasping.bench import run_trial
+    from graspview.bench.planner import run_trial
 
     ss = np.random.SeedSequence([seed, 15])
     scene_ss, plan_ss = ss.spawn(2)

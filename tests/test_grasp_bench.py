@@ -13,7 +13,7 @@ pytest.importorskip("mujoco", reason="the simulator needs mujoco")
 
 
 def test_clutter_placements_do_not_overlap_the_target() -> None:
-    from graspview.grasping.bench import _placements
+    from graspview.bench.planner import _placements
     from graspview.sim import objects
 
     rng = np.random.default_rng(0)
@@ -33,7 +33,7 @@ def test_clutter_placements_do_not_overlap_the_target() -> None:
 
 def test_planner_bench_smoke() -> None:
     try:
-        from graspview.grasping.bench import planner_bench
+        from graspview.bench.planner import planner_bench
 
         result = planner_bench(
             "antipodal", placements=1, clutter_scenes=1, kinds=("ketchup",), seed=0
@@ -58,9 +58,9 @@ def test_planner_bench_smoke() -> None:
 
 
 def test_bench_judges_physically_a_planner_that_misses_fails() -> None:
+    from graspview.bench.planner import run_trial
     from graspview.grasping.antipodal import AntipodalPlanner
     from graspview.grasping.base import GraspSet
-    from graspview.grasping.bench import run_trial
 
     class Beside:
         """The antipodal grasps moved 6 cm sideways (along each grasp's z): the pads miss."""

@@ -622,8 +622,8 @@ def bench_planner(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON only.")] = False,
 ) -> None:
     """Grasp planner + physical execution from one true-depth view: isolated and cluttered."""
+    from graspview.bench.planner import planner_bench_command
     from graspview.errors import UsageError
-    from graspview.grasping.bench import planner_bench_command
 
     if trials + clutter_trials == 0:
         raise UsageError("--trials and --clutter-trials are both 0: nothing to run")
