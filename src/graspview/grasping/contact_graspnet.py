@@ -399,6 +399,61 @@ class ContactGraspNetReport:
         )
 
 
+@dataclass(frozen=True)
+class _Region:
+    """The network's input: the local region in the level frame (``R_cam_level``, cube side
+    ``size``), its object points and all its points counted, resampled to ``cloud`` with
+    ``member`` marking the object's, and the cloud's ``mean`` (the network's origin)."""
+
+    R_cam_level: NDArray[np.float64]
+    size: float
+    object_points: int
+    n_points: int
+    cloud: NDArray[np.float64]
+    member: NDArray[np.bool_]
+    mean: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class _Contacts:
+    """The network's contacts: grasp frames ``T_net_cgn``, confidence and width per contact,
+    how many it scored, which to keep (on the object, confident), how many lie on the object,
+    the best confidence there and the pass's wall time."""
+
+    T_net_cgn: NDArray[np.float64]
+    confidence: NDArray[np.float64]
+    width: NDArray[np.float64]
+    n_contacts: int
+    keep: NDArray[np.bool_]
+    on_object: int
+    best: float
+    network_ms: float
+
+
+@dataclass(frozen=True)
+class _Feed:
+    """What one plan fed the network and got back: the report's first half."""
+
+    object_points: int
+    up_source: str
+    region: _Region
+    contacts: _Contacts
+
+
+@dataclass(frozen=True)
+class _Candidates:
+    """Grasps in the camera frame between the steps that filter them: GraspNet rotations
+    (N, 3, 3), pad centres (N, 3), confidences and widths (N,)."""
+
+    rotations: NDArray[np.float64]
+    centres: NDArray[np.float64]
+    confidence: NDArray[np.float64]
+    width: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return int(self.confidence.shape[0])
+
+
 def _level_frame(up_cam: NDArray[np.float64]) -> NDArray[np.float64]:
     """``R_cam_level``: columns are the level frame's axes in the camera frame, z = up and x the
     camera's x made horizontal (the network saw every yaw in training, so any x would do)."""
@@ -468,20 +523,7 @@ class ContactGraspNetPlanner:
         :class:`TooFewPointsError` below ``min_object_points``. ``approach_hint_cam`` is unused
         (the network has its own prior; post-processing prefers top-down approaches).
         """
-        import time
-
-        from scipy.spatial import cKDTree
-
-        from graspview.grasping.antipodal import (
-            centre_between_pads,
-            complete_unseen,
-            voxel_downsample,
-        )
-        from graspview.grasping.postprocess import grasp_to_tcp
-        from graspview.hardware.gripper import gripper_collisions
-
-        cfg, geo = self.config, self.geometry
-        sh = cfg.shared
+        cfg = self.config
         rng = np.random.default_rng(0) if rng is None else rng
         obj = check_points(object_points_cam, "object_points_cam")
         scene = check_points(scene_points_cam, "scene_points_cam", allow_empty=True)
@@ -497,6 +539,57 @@ class ContactGraspNetPlanner:
                 "no_up_direction: pass gravity_cam (base -z in the camera frame); no support plane "
                 "was found in the scene cloud to estimate it"
             )
+        region = self._region(obj, scene, up, rng)
+        feed = _Feed(obj.shape[0], up_source, region, self._contacts(region, rng))
+        empty = self._without_confident_contact(feed)
+        if empty is not None:
+            return empty
+        cands = self._camera_grasps(feed)
+        solid = self._solid(obj, scene, up, gravity_cam is not None, rng)
+        cands, n_support = self._above_support(cands, obj, up)
+        if len(cands) == 0:
+            rep = self._report(feed, n_support)
+            return GraspSet.empty(
+                f"into_support: every grasp's fingertips would reach below the support "
+                f"({rep.summary()})"
+            )
+        n_empty = 0
+        if cfg.recentre:
+            cands, n_empty = self._recentred(cands, solid)
+            if len(cands) == 0:
+                rep = self._report(feed, n_support, n_empty)
+                return GraspSet.empty(
+                    f"no_material: no confident grasp's open pads enclose the object within the "
+                    f"opening ({rep.summary()})"
+                )
+        grasps = self._ranked(cands)
+        n_colliding = 0
+        if cfg.collision_check:
+            hits = self._colliding(grasps, solid, scene)
+            n_colliding = int(hits.sum())
+            if n_colliding == len(grasps):
+                rep = self._report(feed, n_support, n_empty, n_colliding)
+                return GraspSet.empty(
+                    f"all_colliding: every one of the {n_colliding} confident grasps hits the "
+                    f"scene cloud ({rep.summary()})"
+                )
+            grasps = grasps[~hits]
+        kept = grasps.nms(cfg.nms_translation, np.deg2rad(cfg.nms_rotation_deg))
+        out = kept[: cfg.max_grasps]
+        rep = self._report(feed, n_support, n_empty, n_colliding, len(kept), len(out))
+        return GraspSet(out.array, frame="cam", reason=rep.summary())
+
+    def _region(
+        self,
+        obj: NDArray[np.float64],
+        scene: NDArray[np.float64],
+        up: NDArray[np.float64],
+        rng: np.random.Generator,
+    ) -> _Region:
+        """The level cube around the object, resampled to exactly ``num_points`` network inputs."""
+        from scipy.spatial import cKDTree
+
+        cfg = self.config
         R = _level_frame(up)  # R_cam_level
         obj_l = obj @ R
         scene_l = scene @ R
@@ -524,62 +617,66 @@ class ContactGraspNetPlanner:
             )
         cloud, member = region[pick], is_obj[pick]
         mean = cloud.mean(axis=0)
+        return _Region(R, size, obj_in.shape[0], n_region, cloud, member, mean)
 
+    def _contacts(self, region: _Region, rng: np.random.Generator) -> _Contacts:
+        """One network pass on the region; which of its contacts lie on the object, confidently."""
+        import time
+
+        cfg = self.config
         t0 = time.perf_counter()
-        _contacts, T_net_cgn, conf, width, idx = self._forward(cloud - mean, rng)
+        _contacts, T_net_cgn, conf, width, idx = self._forward(region.cloud - region.mean, rng)
         network_ms = 1e3 * (time.perf_counter() - t0)
-        on_obj = member[idx]
+        on_obj = region.member[idx]
         keep = on_obj & (conf >= cfg.confidence_threshold)
         n_on = int(on_obj.sum())
         best = float(conf[on_obj].max()) if n_on else float("nan")
+        return _Contacts(T_net_cgn, conf, width, int(idx.shape[0]), keep, n_on, best, network_ms)
 
-        n_support = 0
-
-        def report(
-            no_material: int, colliding: int, after_nms: int, returned: int
-        ) -> ContactGraspNetReport:
-            rep = ContactGraspNetReport(
-                object_points=obj.shape[0],
-                object_points_outside_region=obj.shape[0] - obj_in.shape[0],
-                region_size_m=size,
-                region_points=n_region,
-                subsampled_away=max(n_region - cfg.num_points, 0),
-                padded=max(cfg.num_points - n_region, 0),
-                contacts=int(idx.shape[0]),
-                contacts_on_object=n_on,
-                confident=int(keep.sum()),
-                best_confidence=best,
-                into_support=n_support,
-                no_material=no_material,
-                colliding=colliding,
-                after_nms=after_nms,
-                returned=returned,
-                up_source=up_source,
-                network_ms=network_ms,
-            )
-            self.last_report = rep
-            return rep
-
-        if n_on == 0:
-            rep = report(0, 0, 0, 0)
+    def _without_confident_contact(self, feed: _Feed) -> GraspSet | None:
+        """The empty set when no contact lies on the object or none is confident, else None."""
+        contacts = feed.contacts
+        if contacts.on_object == 0:
+            rep = self._report(feed)
             return GraspSet.empty(
                 f"no_contact: none of the {rep.contacts} sampled contacts lies on the object "
                 f"({rep.summary()})"
             )
-        if not np.any(keep):
-            rep = report(0, 0, 0, 0)
+        if not np.any(contacts.keep):
+            rep = self._report(feed)
             return GraspSet.empty(
-                f"low_confidence: the best contact on the object has confidence {best:.2f} < "
-                f"{cfg.confidence_threshold} ({rep.summary()})"
+                f"low_confidence: the best contact on the object has confidence "
+                f"{contacts.best:.2f} < {self.config.confidence_threshold} ({rep.summary()})"
             )
+        return None
+
+    def _camera_grasps(self, feed: _Feed) -> _Candidates:
+        """The kept contacts' grasps as GraspNet frames in the camera frame."""
+        region, contacts = feed.region, feed.contacts
+        R = region.R_cam_level
         T_cam_level = np.eye(4)
         T_cam_level[:3, :3] = R
-        T_cam_level[:3, 3] = R @ mean
-        T_cam_grasp = cgn_to_graspnet(T_cam_level @ T_net_cgn[keep])
+        T_cam_level[:3, 3] = R @ region.mean
+        keep = contacts.keep
+        T_cam_grasp = cgn_to_graspnet(T_cam_level @ contacts.T_net_cgn[keep])
         rot, t = T_cam_grasp[:, :3, :3], T_cam_grasp[:, :3, 3]
-        conf_k, width_k = conf[keep], width[keep]
+        return _Candidates(rot, t, contacts.confidence[keep], contacts.width[keep])
+
+    def _solid(
+        self,
+        obj: NDArray[np.float64],
+        scene: NDArray[np.float64],
+        up: NDArray[np.float64],
+        with_gravity: bool,
+        rng: np.random.Generator,
+    ) -> NDArray[np.float64]:
+        """The object voxelised as the antipodal planner does, with gravity given completed down
+        to the support."""
+        from graspview.grasping.antipodal import complete_unseen, voxel_downsample
+
+        sh = self.config.shared
         solid = voxel_downsample(obj, sh.object_voxel)
-        if gravity_cam is not None and sh.complete_support:
+        if with_gravity and sh.complete_support:
             added, _ = complete_unseen(
                 solid,
                 -up,
@@ -591,6 +688,14 @@ class ContactGraspNetPlanner:
                 rng=rng,
             )
             solid = np.concatenate([solid, added])
+        return solid
+
+    def _above_support(
+        self, cands: _Candidates, obj: NDArray[np.float64], up: NDArray[np.float64]
+    ) -> tuple[_Candidates, int]:
+        """The grasps backed off until their fingertips clear the support, and how many cannot."""
+        geo, sh = self.geometry, self.config.shared
+        rot, t = cands.rotations, cands.centres
         # The contact is where a pad's centre touches; the 2F-85's pads reach further past their
         # centre than the Panda's, so low contacts would put its fingertips into the support. The
         # pads are long: back off along the approach (at most so that the contact stays on the
@@ -606,74 +711,99 @@ class ContactGraspNetPlanner:
         reachable = retreat <= 0.5 * geo.pad_length - 0.002
         n_support = int((~reachable).sum())
         t = t - (retreat * reachable)[:, None] * rot[:, :, 0]
-        rot, t, conf_k, width_k = (
-            rot[reachable],
-            t[reachable],
-            conf_k[reachable],
-            width_k[reachable],
+        kept = _Candidates(
+            rot[reachable], t[reachable], cands.confidence[reachable], cands.width[reachable]
         )
-        if not np.any(reachable):
-            rep = report(0, 0, 0, 0)
-            return GraspSet.empty(
-                f"into_support: every grasp's fingertips would reach below the support "
-                f"({rep.summary()})"
-            )
-        n_empty = 0
-        if cfg.recentre:
-            # Start from the predicted contact (where one pad's centre lands): the open pads'
-            # window covers the whole opening on both sides, whatever the baseline's sign.
-            contact = t - (width_k / 2.0)[:, None] * rot[:, :, 1]
-            ok, t, extent = centre_between_pads(
-                solid,
-                rot,
-                contact,
-                geo,
-                max_extent=geo.max_width - 2.0 * sh.width_clearance,
-                min_points=sh.min_region_points,
-            )
-            n_empty = int((~ok).sum())
-            rot, t, conf_k, width_k = rot[ok], t[ok], conf_k[ok], extent[ok]
-            if not np.any(ok):
-                rep = report(n_empty, 0, 0, 0)
-                return GraspSet.empty(
-                    f"no_material: no confident grasp's open pads enclose the object within the "
-                    f"opening ({rep.summary()})"
-                )
-        widths = np.minimum(width_k + 2.0 * sh.width_clearance, geo.max_width)
-        grasps = GraspSet.from_arrays(
-            conf_k,
-            widths,
+        return kept, n_support
+
+    def _recentred(self, cands: _Candidates, solid: NDArray[np.float64]) -> tuple[_Candidates, int]:
+        """The grasps centred, with their opening, on the object material between the open pads,
+        and how many enclose too little of it."""
+        from graspview.grasping.antipodal import centre_between_pads
+
+        geo, sh = self.geometry, self.config.shared
+        rot = cands.rotations
+        # Start from the predicted contact (where one pad's centre lands): the open pads'
+        # window covers the whole opening on both sides, whatever the baseline's sign.
+        contact = cands.centres - (cands.width / 2.0)[:, None] * rot[:, :, 1]
+        ok, t, extent = centre_between_pads(
+            solid,
             rot,
-            t,
+            contact,
+            geo,
+            max_extent=geo.max_width - 2.0 * sh.width_clearance,
+            min_points=sh.min_region_points,
+        )
+        n_empty = int((~ok).sum())
+        return _Candidates(rot[ok], t[ok], cands.confidence[ok], extent[ok]), n_empty
+
+    def _ranked(self, cands: _Candidates) -> GraspSet:
+        """The grasps as GraspNet rows, most confident first."""
+        geo, sh = self.geometry, self.config.shared
+        widths = np.minimum(cands.width + 2.0 * sh.width_clearance, geo.max_width)
+        return GraspSet.from_arrays(
+            cands.confidence,
+            widths,
+            cands.rotations,
+            cands.centres,
             heights=2.0 * geo.finger_half_breadth,
             depths=geo.pad_centre_behind_tip,
             frame="cam",
         ).sorted()
-        n_colliding = 0
-        if cfg.collision_check:
-            lo_c = solid.min(axis=0) - sh.scene_crop_margin
-            hi_c = solid.max(axis=0) + sh.scene_crop_margin
-            near = scene[np.all((scene >= lo_c) & (scene <= hi_c), axis=1)] if scene.size else scene
-            obstacles = np.concatenate([voxel_downsample(near, sh.scene_voxel), solid])
-            hits = gripper_collisions(
-                grasp_to_tcp(grasps.poses, grasps.depths, geo),
-                obstacles,
-                geometry=geo,
-                sweep=sh.approach_sweep,
-                margin=sh.collision_margin,
-            )
-            n_colliding = int(hits.sum())
-            if n_colliding == len(grasps):
-                rep = report(n_empty, n_colliding, 0, 0)
-                return GraspSet.empty(
-                    f"all_colliding: every one of the {n_colliding} confident grasps hits the "
-                    f"scene cloud ({rep.summary()})"
-                )
-            grasps = grasps[~hits]
-        kept = grasps.nms(cfg.nms_translation, np.deg2rad(cfg.nms_rotation_deg))
-        out = kept[: cfg.max_grasps]
-        rep = report(n_empty, n_colliding, len(kept), len(out))
-        return GraspSet(out.array, frame="cam", reason=rep.summary())
+
+    def _colliding(
+        self, grasps: GraspSet, solid: NDArray[np.float64], scene: NDArray[np.float64]
+    ) -> NDArray[np.bool_]:
+        """Which grasps' open 2F-85 (approach sweep included) hits the scene cloud or the object."""
+        from graspview.grasping.antipodal import voxel_downsample
+        from graspview.grasping.postprocess import grasp_to_tcp
+        from graspview.hardware.gripper import gripper_collisions
+
+        geo, sh = self.geometry, self.config.shared
+        lo_c = solid.min(axis=0) - sh.scene_crop_margin
+        hi_c = solid.max(axis=0) + sh.scene_crop_margin
+        near = scene[np.all((scene >= lo_c) & (scene <= hi_c), axis=1)] if scene.size else scene
+        obstacles = np.concatenate([voxel_downsample(near, sh.scene_voxel), solid])
+        return gripper_collisions(
+            grasp_to_tcp(grasps.poses, grasps.depths, geo),
+            obstacles,
+            geometry=geo,
+            sweep=sh.approach_sweep,
+            margin=sh.collision_margin,
+        )
+
+    def _report(
+        self,
+        feed: _Feed,
+        into_support: int = 0,
+        no_material: int = 0,
+        colliding: int = 0,
+        after_nms: int = 0,
+        returned: int = 0,
+    ) -> ContactGraspNetReport:
+        """The plan's report (also kept as ``last_report``) with the counts dropped so far."""
+        cfg, region, contacts = self.config, feed.region, feed.contacts
+        rep = ContactGraspNetReport(
+            object_points=feed.object_points,
+            object_points_outside_region=feed.object_points - region.object_points,
+            region_size_m=region.size,
+            region_points=region.n_points,
+            subsampled_away=max(region.n_points - cfg.num_points, 0),
+            padded=max(cfg.num_points - region.n_points, 0),
+            contacts=contacts.n_contacts,
+            contacts_on_object=contacts.on_object,
+            confident=int(contacts.keep.sum()),
+            best_confidence=contacts.best,
+            into_support=into_support,
+            no_material=no_material,
+            colliding=colliding,
+            after_nms=after_nms,
+            returned=returned,
+            up_source=feed.up_source,
+            network_ms=contacts.network_ms,
+        )
+        self.last_report = rep
+        return rep
 
     def _forward(
         self, cloud_net: NDArray[np.float64], rng: np.random.Generator
