@@ -14,7 +14,8 @@ from pathlib import Path
 
 from PIL import Image
 
-from graspview.demo import DemoOptions, demo_command
+from graspview.commands.demo import demo_command
+from graspview.demo import DemoOptions
 from graspview.report.browser import screenshot
 
 

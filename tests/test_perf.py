@@ -9,11 +9,11 @@ import math
 
 import pytest
 
+from graspview.commands.perf import perf_command
 from graspview.perf import (
     OPTIONAL_KEYS,
     PERF_TARGETS,
     format_perf_table,
-    perf_command,
     run_model_perf,
     run_perf,
     run_sim_perf,

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graspview.demo import DemoOptions, demo_command, run_episode, target_kind_for_query
+from graspview.commands.demo import demo_command
+from graspview.demo import DemoOptions, run_episode, target_kind_for_query
 from graspview.episode import EpisodeStatus
 from graspview.pipeline import BackendsConfig, GraspView, NBVConfig, PipelineConfig
 from graspview.robots.base import MotionResult, MotionStatus

@@ -14,11 +14,11 @@ import graspview.sim  # noqa: F401  (sets MUJOCO_GL=egl before mujoco is first i
 
 pytest.importorskip("mujoco")
 
+from graspview.commands.scene import scene_command
 from graspview.sim.scene import (
     LEVELS,
     SceneGenerationError,
     make_scene,
-    scene_command,
     visible_fraction,
 )
 

@@ -113,7 +113,7 @@ def perf(
     repeats: Annotated[int, typer.Option(help="Repeats per figure (medians).", min=1)] = 7,
 ) -> None:
     """Time the geometry core, the simulator and one episode on this machine (medians)."""
-    from graspview.perf import perf_command
+    from graspview.commands.perf import perf_command
 
     raise typer.Exit(perf_command(as_json=as_json, quick=quick, repeats=repeats, sim=sim))
 
@@ -159,7 +159,7 @@ def scene(
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("out/scene"),
 ) -> None:
     """Generate a simulated scene; write rgb.png, seg.png, depth.png and scene.json."""
-    from graspview.sim.scene import scene_command
+    from graspview.commands.scene import scene_command
 
     raise typer.Exit(scene_command(target, occlusion.value, distance, seed, out))
 
@@ -233,7 +233,8 @@ def demo(
     quiet: Annotated[bool, typer.Option(help="No progress display.")] = False,
 ) -> None:
     """The main job: one simulated episode end to end; writes result.json and report.html."""
-    from graspview.demo import DemoOptions, demo_command
+    from graspview.commands.demo import demo_command
+    from graspview.demo import DemoOptions
 
     options = DemoOptions(
         query=query, mode=mode.value, nbv=nbv, occlusion=occlusion.value, distance_m=distance,
@@ -300,7 +301,8 @@ def clear(
 ) -> None:
     """Clear a simulated cluttered table: rounds of choose a target, GraspView episode, remove
     what was lifted; writes result.json and report.html (the VGN / GIGA clutter-removal rules)."""
-    from graspview.clear import ClearInputError, ClearOptions, clear_command
+    from graspview.clear import ClearInputError, ClearOptions
+    from graspview.commands.clear import clear_command
     from graspview.demo import DemoOptions
 
     try:

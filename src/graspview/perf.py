@@ -10,7 +10,6 @@ Every timed function runs once before timing, so numba compilation (or cache loa
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable
@@ -21,7 +20,6 @@ __all__ = [
     "OPTIONAL_KEYS",
     "PERF_TARGETS",
     "format_perf_table",
-    "perf_command",
     "run_model_perf",
     "run_perf",
 ]
@@ -285,21 +283,3 @@ def format_perf_table(results: dict[str, float], *, quick: bool = False) -> str:
     if quick:
         lines.append("quick mode: small sizes (smoke run); the targets apply to the full run only")
     return "\n".join(lines)
-
-
-def perf_command(
-    *,
-    as_json: bool = False,
-    quick: bool = False,
-    repeats: int = 7,
-    sim: bool = True,
-    models: bool = True,
-) -> int:
-    """CLI body of ``graspview perf``: print the table (or JSON) and return the exit code 0."""
-    results = run_perf(quick=quick, repeats=repeats)
-    if sim:
-        results.update(run_sim_perf(quick=quick, repeats=repeats))
-    if models:
-        results.update(run_model_perf(quick=quick, repeats=repeats))
-    print(json.dumps(results, indent=2) if as_json else format_perf_table(results, quick=quick))
-    return 0
