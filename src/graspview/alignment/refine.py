@@ -219,6 +219,202 @@ def _rotation_vector(R: FloatArray) -> FloatArray:
     return w * (angle / (2.0 * math.sin(angle)))
 
 
+@dataclass(frozen=True, eq=False)
+class _View:
+    """The thinned view as the fit moves it: its points, the camera centre its depth scales about,
+    the centroid its rotation pivots on, each point's ray from the camera and image coordinates."""
+
+    src: FloatArray
+    cam: FloatArray
+    centroid: FloatArray
+    ray: FloatArray
+    xn: FloatArray
+    yn: FloatArray
+
+    @classmethod
+    def of(cls, src: FloatArray, T: FloatArray) -> _View:
+        """The view of the points ``src`` seen by the camera at ``T``."""
+        cam = T[:3, 3]
+        centroid = src.mean(axis=0)
+        xn, yn = _normalised_coords(src, T)
+        return cls(src, cam, centroid, src - cam, xn, yn)
+
+    def placed(self, c: _Correction) -> tuple[FloatArray, FloatArray]:
+        """Each point's depth factor and its place under the correction ``c``."""
+        depth = c.depth
+        f = 1.0 + depth[0] + depth[1] * self.xn + depth[2] * self.yn
+        x = (self.cam + f[:, None] * self.ray - self.centroid) @ c.R.T + self.centroid + c.t
+        return f, x
+
+
+@dataclass(frozen=True, eq=False)
+class _Correction:
+    """The accumulated correction x' = R (cam + f (x - cam) - centroid) + centroid + t, with
+    ``depth`` the coefficients (a, b, c) of f."""
+
+    R: FloatArray
+    t: FloatArray
+    depth: FloatArray
+
+
+@dataclass(frozen=True, eq=False)
+class _Matches:
+    """The view's points within the gate: which (``ok``), where they are (``x``), the normals
+    ``n`` of their reference points and the point-to-plane residuals ``r``."""
+
+    ok: NDArray[np.bool_]
+    x: FloatArray
+    n: FloatArray
+    r: FloatArray
+
+
+@dataclass(frozen=True, eq=False)
+class _Fit:
+    """Where the iterations ended: the correction, the final gate, the rmse and inliers of the last
+    iteration, whether it converged, and the iterations run."""
+
+    correction: _Correction
+    gate: float
+    rmse: float
+    inliers: int
+    converged: bool
+    iterations: int
+
+
+def _prior_sigmas(cfg: RefineConfig) -> FloatArray:
+    """One-sigma sizes of the estimated parameters (rotation, translation, depth terms)."""
+    n_params = 9 if cfg.estimate_depth else 6
+    return np.array(
+        [math.radians(cfg.prior_rotation_deg)] * 3
+        + [cfg.prior_translation_m] * 3
+        + [cfg.prior_depth_offset, cfg.prior_depth_tilt, cfg.prior_depth_tilt]
+    )[:n_params]
+
+
+def _normal_equations(
+    view: _View, m: _Matches, c: _Correction, prior: FloatArray, cfg: RefineConfig
+) -> tuple[FloatArray, FloatArray]:
+    """The Huber-weighted Gauss-Newton system ``A delta = b`` of the matches, priors included."""
+    n_in, n_params = len(m.r), len(prior)
+    w = np.where(np.abs(m.r) <= cfg.huber_m, 1.0, cfg.huber_m / np.maximum(np.abs(m.r), 1e-12))
+    J = np.empty((n_in, n_params))
+    J[:, 0:3] = np.cross(m.x - view.centroid - c.t, m.n)
+    J[:, 3:6] = m.n
+    if cfg.estimate_depth:
+        along = np.sum(m.n * (view.ray[m.ok] @ c.R.T), axis=1)
+        J[:, 6] = along
+        J[:, 7] = along * view.xn[m.ok]
+        J[:, 8] = along * view.yn[m.ok]
+    theta = np.concatenate([_rotation_vector(c.R), c.t, c.depth])[:n_params]
+    inv_var = 1.0 / cfg.huber_m**2
+    data_weight = inv_var * min(1.0, cfg.effective_correspondences / n_in)
+    Jw = J * (w * data_weight)[:, None]
+    A = Jw.T @ J + prior
+    b = -Jw.T @ m.r - prior @ theta
+    return A, b
+
+
+def _updated(c: _Correction, delta: NDArray[np.floating], estimate_depth: bool) -> _Correction:
+    """The correction after the Gauss-Newton step ``delta``."""
+    omega, dt = delta[0:3], delta[3:6]
+    angle = float(np.linalg.norm(omega))
+    dR = np.eye(3) if angle < 1e-12 else axis_angle_to_matrix(omega / angle, angle)
+    # Compose: new x' = dR (x' - centroid - t) + centroid + t + dt
+    depth = c.depth + delta[6:9] if estimate_depth else c.depth
+    return _Correction(orthonormalize(dR @ c.R), c.t + dt, depth)
+
+
+def _iterate(
+    view: _View, reference: ReferenceCloud, sigma: FloatArray, cfg: RefineConfig
+) -> _Fit | RefineResult:
+    """Gauss-Newton from no correction with a shrinking gate; a refusal when overlap runs out."""
+    prior = np.diag(1.0 / sigma**2)
+    c = _Correction(np.eye(3), np.zeros(3), np.zeros(3))
+    gate = cfg.max_correspondence_m
+    rmse = math.nan
+    n_in = 0
+    converged = False
+    it = 0
+    for it in range(1, cfg.max_iterations + 1):
+        x = view.placed(c)[1]
+        dist, idx = reference.tree.query(x, distance_upper_bound=gate)
+        ok = np.isfinite(dist)
+        n_in = int(ok.sum())
+        if n_in < cfg.min_inliers:
+            return _identity_result(
+                "too_few_points",
+                f"{n_in} correspondences within {gate * 1000:.0f} mm (need {cfg.min_inliers})",
+                iterations=it,
+                inliers=n_in,
+            )
+        xi, yi, ni = x[ok], reference.points[idx[ok]], reference.normals[idx[ok]]
+        m = _Matches(ok, xi, ni, np.sum(ni * (xi - yi), axis=1))
+        rmse = float(np.sqrt(np.mean(m.r**2)))
+        A, b = _normal_equations(view, m, c, prior, cfg)
+        try:
+            delta = np.linalg.solve(A, b)
+        except np.linalg.LinAlgError:
+            break
+        c = _updated(c, delta, cfg.estimate_depth)
+        small = float(np.max(np.abs(delta) / sigma)) < cfg.converged_step
+        if small and gate <= cfg.final_correspondence_m + 1e-12:
+            converged = True
+            break
+        gate = max(cfg.final_correspondence_m, 0.7 * gate)
+    return _Fit(c, gate, rmse, n_in, converged, it)
+
+
+def _rmse_before(view: _View, reference: ReferenceCloud, gate: float) -> float:
+    """The residual of the uncorrected placement, over the same gate the fit ended with."""
+    ref, normals, src = reference.points, reference.normals, view.src
+    rmse_before = math.nan
+    d0, i0 = reference.tree.query(src, distance_upper_bound=gate)
+    ok0 = np.isfinite(d0)
+    if ok0.any():
+        r0 = np.sum(normals[i0[ok0]] * (src[ok0] - ref[i0[ok0]]), axis=1)
+        rmse_before = float(np.sqrt(np.mean(r0**2)))
+    return rmse_before
+
+
+def _verdict(view: _View, fit: _Fit, rmse_before: float, cfg: RefineConfig) -> RefineResult:
+    """The sizes of the correction found, and whether it is applied, capped or not converged."""
+    c = fit.correction
+    rotation_deg = math.degrees(float(np.linalg.norm(_rotation_vector(c.R))))
+    f, x = view.placed(c)
+    moved = x - view.src
+    translation = float(np.linalg.norm(moved.mean(axis=0)))
+    depth_change = float(np.max(np.abs(f - 1.0)))
+    sizes = {
+        "rotation_deg": rotation_deg,
+        "translation_m": translation,
+        "depth_change": depth_change,
+        "rmse_before_m": rmse_before,
+        "rmse_after_m": fit.rmse,
+        "iterations": float(fit.iterations),
+        "inliers": float(fit.inliers),
+    }
+    if not fit.converged:
+        return _identity_result(
+            "not_converged", f"no convergence in {cfg.max_iterations} iterations", **sizes
+        )
+    over = []
+    if rotation_deg > cfg.max_rotation_deg:
+        over.append(f"rotation {rotation_deg:.2f} > {cfg.max_rotation_deg} deg")
+    if translation > cfg.max_translation_m:
+        over.append(f"translation {translation * 1e3:.1f} > {cfg.max_translation_m * 1e3:.0f} mm")
+    if depth_change > cfg.max_depth_change:
+        over.append(f"depth change {100 * depth_change:.1f} % > {100 * cfg.max_depth_change:.0f} %")
+    if over:
+        return _identity_result("capped", "correction beyond its cap: " + ", ".join(over), **sizes)
+    # x' = R (cam + f (x - cam)) + (centroid + t - R centroid)
+    G = make_pose(c.R, view.centroid + c.t - c.R @ view.centroid)
+    coeffs = (float(c.depth[0]), float(c.depth[1]), float(c.depth[2]))
+    return RefineResult(
+        "converged", G, coeffs, fit.iterations, fit.inliers, rotation_deg, translation,
+        depth_change, rmse_before, fit.rmse, "",
+    )  # fmt: skip
+
+
 def refine_view(
     source_base: ArrayLike,
     reference: ReferenceCloud | ArrayLike,
@@ -245,120 +441,13 @@ def refine_view(
     src_all = src_all[np.isfinite(src_all).all(axis=1)]
     rng = np.random.default_rng(seed)
     src = _thin(src_all, cfg.sample_voxel_m, cfg.max_source_points, rng)
-    ref, normals, tree = reference.points, reference.normals, reference.tree
+    ref = reference.points
     if len(src) < cfg.min_inliers or len(ref) < cfg.min_inliers:
         return _identity_result(
             "too_few_points", f"{len(src)} view and {len(ref)} reference points after thinning"
         )
-    cam = T[:3, 3]
-    centroid = src.mean(axis=0)
-    xn, yn = _normalised_coords(src, T)
-    ray = src - cam
-    n_params = 9 if cfg.estimate_depth else 6
-    sigma = np.array(
-        [math.radians(cfg.prior_rotation_deg)] * 3
-        + [cfg.prior_translation_m] * 3
-        + [cfg.prior_depth_offset, cfg.prior_depth_tilt, cfg.prior_depth_tilt]
-    )[:n_params]
-    prior = np.diag(1.0 / sigma**2)
-    inv_var = 1.0 / cfg.huber_m**2
-
-    # Accumulated correction: x' = R (cam + f (x - cam) - centroid) + centroid + t
-    R = np.eye(3)
-    t = np.zeros(3)
-    depth = np.zeros(3)
-    gate = cfg.max_correspondence_m
-    rmse = math.nan
-    n_in = 0
-    converged = False
-    it = 0
-    for it in range(1, cfg.max_iterations + 1):
-        f = 1.0 + depth[0] + depth[1] * xn + depth[2] * yn
-        x = (cam + f[:, None] * ray - centroid) @ R.T + centroid + t
-        dist, idx = tree.query(x, distance_upper_bound=gate)
-        ok = np.isfinite(dist)
-        n_in = int(ok.sum())
-        if n_in < cfg.min_inliers:
-            return _identity_result(
-                "too_few_points",
-                f"{n_in} correspondences within {gate * 1000:.0f} mm (need {cfg.min_inliers})",
-                iterations=it,
-                inliers=n_in,
-            )
-        xi, yi, ni = x[ok], ref[idx[ok]], normals[idx[ok]]
-        r = np.sum(ni * (xi - yi), axis=1)
-        rmse = float(np.sqrt(np.mean(r**2)))
-        w = np.where(np.abs(r) <= cfg.huber_m, 1.0, cfg.huber_m / np.maximum(np.abs(r), 1e-12))
-        J = np.empty((n_in, n_params))
-        J[:, 0:3] = np.cross(xi - centroid - t, ni)
-        J[:, 3:6] = ni
-        if cfg.estimate_depth:
-            along = np.sum(ni * (ray[ok] @ R.T), axis=1)
-            J[:, 6] = along
-            J[:, 7] = along * xn[ok]
-            J[:, 8] = along * yn[ok]
-        theta = np.concatenate([_rotation_vector(R), t, depth])[:n_params]
-        data_weight = inv_var * min(1.0, cfg.effective_correspondences / n_in)
-        Jw = J * (w * data_weight)[:, None]
-
-        A = Jw.T @ J + prior
-        b = -Jw.T @ r - prior @ theta
-        try:
-            delta = np.linalg.solve(A, b)
-        except np.linalg.LinAlgError:
-            break
-        omega, dt = delta[0:3], delta[3:6]
-        angle = float(np.linalg.norm(omega))
-        dR = np.eye(3) if angle < 1e-12 else axis_angle_to_matrix(omega / angle, angle)
-        # Compose: new x' = dR (x' - centroid - t) + centroid + t + dt
-        R = orthonormalize(dR @ R)
-        t = t + dt
-        if cfg.estimate_depth:
-            depth = depth + delta[6:9]
-        small = float(np.max(np.abs(delta) / sigma)) < cfg.converged_step
-        if small and gate <= cfg.final_correspondence_m + 1e-12:
-            converged = True
-            break
-        gate = max(cfg.final_correspondence_m, 0.7 * gate)
-
-    # The residual of the uncorrected placement, over the same gate the fit ended with.
-    rmse_before = math.nan
-    d0, i0 = tree.query(src, distance_upper_bound=gate)
-    ok0 = np.isfinite(d0)
-    if ok0.any():
-        r0 = np.sum(normals[i0[ok0]] * (src[ok0] - ref[i0[ok0]]), axis=1)
-        rmse_before = float(np.sqrt(np.mean(r0**2)))
-    rotation_deg = math.degrees(float(np.linalg.norm(_rotation_vector(R))))
-    f = 1.0 + depth[0] + depth[1] * xn + depth[2] * yn
-    moved = (cam + f[:, None] * ray - centroid) @ R.T + centroid + t - src
-    translation = float(np.linalg.norm(moved.mean(axis=0)))
-    depth_change = float(np.max(np.abs(f - 1.0)))
-    sizes = {
-        "rotation_deg": rotation_deg,
-        "translation_m": translation,
-        "depth_change": depth_change,
-        "rmse_before_m": rmse_before,
-        "rmse_after_m": rmse,
-        "iterations": float(it),
-        "inliers": float(n_in),
-    }
-    if not converged:
-        return _identity_result(
-            "not_converged", f"no convergence in {cfg.max_iterations} iterations", **sizes
-        )
-    over = []
-    if rotation_deg > cfg.max_rotation_deg:
-        over.append(f"rotation {rotation_deg:.2f} > {cfg.max_rotation_deg} deg")
-    if translation > cfg.max_translation_m:
-        over.append(f"translation {translation * 1e3:.1f} > {cfg.max_translation_m * 1e3:.0f} mm")
-    if depth_change > cfg.max_depth_change:
-        over.append(f"depth change {100 * depth_change:.1f} % > {100 * cfg.max_depth_change:.0f} %")
-    if over:
-        return _identity_result("capped", "correction beyond its cap: " + ", ".join(over), **sizes)
-    # x' = R (cam + f (x - cam)) + (centroid + t - R centroid)
-    G = make_pose(R, centroid + t - R @ centroid)
-    coeffs = (float(depth[0]), float(depth[1]), float(depth[2]))
-    return RefineResult(
-        "converged", G, coeffs, it, n_in, rotation_deg, translation, depth_change, rmse_before,
-        rmse, "",
-    )  # fmt: skip
+    view = _View.of(src, T)
+    fit = _iterate(view, reference, _prior_sigmas(cfg), cfg)
+    if isinstance(fit, RefineResult):
+        return fit
+    return _verdict(view, fit, _rmse_before(view, reference, fit.gate), cfg)

@@ -220,6 +220,218 @@ def _reduced(
     return A, b, H_pp_inv, B_cp, g_p
 
 
+@dataclass(frozen=True, eq=False)
+class _Layout:
+    """Where the refined parameters sit in the reduced system: 6 per free camera (rotation,
+    centre), then the refined shared intrinsics; index ``M`` collects what is held fixed."""
+
+    free: NDArray[np.bool_]  # (S,) the cameras that move
+    index: IntArray  # (S,) a free camera's rank among the free ones
+    nc: int  # free cameras
+    active: NDArray[np.bool_]  # (3,) refined intrinsics: focal scale, principal shift x, y
+    n_intr: int
+    M: int  # reduced parameters
+    cols: IntArray  # (N, 9) the column each observation's 9 parameters land in
+    pairs: tuple[IntArray, IntArray]  # observations of the same point, pairwise
+
+
+def _point_pairs(obs_point: IntArray) -> tuple[IntArray, IntArray]:
+    """Every ordered pair of observations of the same point (the Schur complement's blocks)."""
+    order = np.argsort(obs_point, kind="stable")
+    sorted_p = obs_point[order]
+    bounds = np.flatnonzero(np.r_[True, sorted_p[1:] != sorted_p[:-1], True])
+    first, second = [], []
+    for a in range(len(bounds) - 1):
+        idx = order[bounds[a] : bounds[a + 1]]
+        g1, g2 = np.meshgrid(idx, idx, indexing="ij")
+        first.append(g1.ravel())
+        second.append(g2.ravel())
+    pair1 = np.concatenate(first) if first else np.zeros(0, np.int64)
+    pair2 = np.concatenate(second) if second else np.zeros(0, np.int64)
+    return pair1, pair2
+
+
+def _layout(
+    S: int,
+    fixed: Sequence[int],
+    active: NDArray[np.bool_],
+    obs_view: IntArray,
+    obs_point: IntArray,
+) -> _Layout:
+    """The reduced system's layout for ``S`` cameras, those in ``fixed`` held where they are."""
+    N = len(obs_view)
+    free = np.ones(S, bool)
+    free[list(fixed)] = False
+    index = -np.ones(S, np.int64)
+    index[free] = np.arange(int(free.sum()))
+    nc = int(free.sum())
+    n_intr = int(active.sum())
+    M = 6 * nc + n_intr  # reduced parameters; index M collects what is held fixed
+    # Columns of the reduced system each observation's 9 parameters (its camera, the shared
+    # intrinsics) land in.
+    cols = np.full((N, 9), M, np.int64)
+    moving = free[obs_view]
+    cols[moving, :6] = 6 * index[obs_view[moving], None] + np.arange(6)
+    cols[:, 6 + np.flatnonzero(active)] = 6 * nc + np.arange(n_intr)
+    return _Layout(free, index, nc, active, n_intr, M, cols, _point_pairs(obs_point))
+
+
+@dataclass(frozen=True, eq=False)
+class _Estimate:
+    """One estimate: rotations base -> camera ``R`` (S, 3, 3), camera centres ``C`` (S, 3),
+    points ``X`` (P, 3) and the shared intrinsics ``intr`` (focal scale, principal shift x, y)."""
+
+    R: FloatArray
+    C: FloatArray
+    X: FloatArray
+    intr: FloatArray
+
+
+@dataclass(frozen=True, eq=False)
+class _Problem:
+    """What one adjustment holds fixed: the given cameras and intrinsics, the observations, the
+    priors and the layout."""
+
+    K0: FloatArray
+    R0: FloatArray
+    C0: FloatArray
+    obs_view: IntArray
+    obs_point: IntArray
+    obs_uv: FloatArray
+    h2: float  # squared Cauchy scale
+    sigma_centre_m: float
+    sigma_rotation_rad: float
+    sig_intr: FloatArray  # (3,) prior sigmas of the intrinsics, 0 where not refined
+    extra_prior: FloatArray | None
+    layout: _Layout
+
+    def priors(self, R: FloatArray, C: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Every camera's rotation and centre change from its given pose, in prior sigmas."""
+        rot = Rotation.from_matrix(R @ np.swapaxes(self.R0, 1, 2)).as_rotvec()
+        return rot / self.sigma_rotation_rad, (C - self.C0) / self.sigma_centre_m
+
+    def intrinsics(self, intr: FloatArray) -> FloatArray:
+        """The cameras' intrinsics (S, 3, 3) under the shared intrinsics ``intr``."""
+        return _scaled(self.K0, float(intr[0]), intr[1:])
+
+    def correction(self, e: _Estimate) -> FloatArray:
+        """The stacked corrections ``extra_prior`` is an information matrix on."""
+        rot = Rotation.from_matrix(e.R @ np.swapaxes(self.R0, 1, 2)).as_rotvec()
+        cams = np.concatenate([rot, e.C - self.C0], axis=1)[self.layout.free].ravel()
+        return np.concatenate([cams, (e.intr - np.array([1.0, 0.0, 0.0]))[self.layout.active]])
+
+    def cost(self, e: _Estimate) -> float:
+        """The robust reprojection cost plus every prior's."""
+        free, active, h2 = self.layout.free, self.layout.active, self.h2
+        uv, Xc = _project(self.intrinsics(e.intr), e.R, e.C, e.X, self.obs_view, self.obs_point)
+        e2 = np.sum((uv - self.obs_uv) ** 2, axis=1)
+        rho = 0.5 * h2 * np.log1p(e2 / h2)
+        rho = np.where((Xc[:, 2] > 1e-6) & np.isfinite(rho), rho, 1e12)
+        pr, pc = self.priors(e.R, e.C)
+        total = rho.sum() + 0.5 * np.sum(pr[free] ** 2) + 0.5 * np.sum(pc[free] ** 2)
+        dev = (e.intr - np.array([1.0, 0.0, 0.0]))[active] / self.sig_intr[active]
+        total += 0.5 * np.sum(dev**2)
+        if self.extra_prior is not None:
+            delta = self.correction(e)
+            total += 0.5 * float(delta @ self.extra_prior @ delta)
+        return float(total)
+
+    def linearise(
+        self, e: _Estimate, K: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """:func:`_linearise` at the estimate ``e`` with intrinsics ``K``."""
+        return _linearise(
+            self.K0, K, e.R, e.C, e.X, self.obs_view, self.obs_point, self.obs_uv, self.h2
+        )
+
+
+def _prior_system(pb: _Problem, e: _Estimate) -> tuple[FloatArray, FloatArray]:
+    """The priors' Hessian and gradient in the reduced system (size M + 1) at the estimate."""
+    lay = pb.layout
+    M, nc = lay.M, lay.nc
+    H_prior = np.zeros((M + 1, M + 1))
+    g_prior = np.zeros(M + 1)
+    pr, pc = pb.priors(e.R, e.C)
+    for v in np.flatnonzero(lay.free):
+        i = 6 * lay.index[v]
+        H_prior[i : i + 3, i : i + 3] += np.eye(3) / pb.sigma_rotation_rad**2
+        H_prior[i + 3 : i + 6, i + 3 : i + 6] += np.eye(3) / pb.sigma_centre_m**2
+        g_prior[i : i + 3] += pr[v] / pb.sigma_rotation_rad
+        g_prior[i + 3 : i + 6] += pc[v] / pb.sigma_centre_m
+    for j, k in enumerate(np.flatnonzero(lay.active)):
+        H_prior[6 * nc + j, 6 * nc + j] += 1.0 / pb.sig_intr[k] ** 2
+        g_prior[6 * nc + j] += (e.intr[k] - (1.0 if k == 0 else 0.0)) / pb.sig_intr[k] ** 2
+    if pb.extra_prior is not None:
+        H_prior[:M, :M] += pb.extra_prior
+        g_prior[:M] += pb.extra_prior @ pb.correction(e)
+    return H_prior, g_prior
+
+
+def _damped_step(
+    pb: _Problem,
+    e: _Estimate,
+    linear: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+    prior: tuple[FloatArray, FloatArray],
+    lam: float,
+) -> _Estimate:
+    """The estimate one Levenberg-Marquardt step (damping ``lam``) away from ``e``."""
+    lay = pb.layout
+    M, nc, cols, obs_point = lay.M, lay.nc, lay.cols, pb.obs_point
+    r, w, J_par, J_point = linear
+    A, b, H_pp_inv, B_cp, g_p = _reduced(
+        r, w, J_par, J_point, obs_point, cols, lay.pairs, M, len(e.X), lam, prior[0], prior[1]
+    )
+    step = np.zeros(M + 1)
+    if M:
+        step[:M] = -np.linalg.solve(A[:M, :M], b[:M])
+    rhs = g_p.copy()
+    np.add.at(rhs, obs_point, np.einsum("nji,nj->ni", B_cp, step[cols]))
+    dX = -np.einsum("nij,nj->ni", H_pp_inv, rhs)
+    cam_step = np.zeros((len(pb.R0), 6))
+    cam_step[lay.free] = step[: 6 * nc].reshape(nc, 6)
+    R_new = Rotation.from_rotvec(cam_step[:, :3]).as_matrix() @ e.R
+    C_new, X_new = e.C + cam_step[:, 3:], e.X + dX
+    intr_new = e.intr.copy()
+    intr_new[lay.active] += step[6 * nc : 6 * nc + lay.n_intr]
+    return _Estimate(R_new, C_new, X_new, intr_new)
+
+
+@dataclass(frozen=True, eq=False)
+class _Solved:
+    """The adjusted estimate, the cost before and after, and the accepted steps."""
+
+    estimate: _Estimate
+    cost: tuple[float, float]
+    iterations: int
+
+
+def _levenberg_marquardt(
+    pb: _Problem, e: _Estimate, max_iterations: int, rel_tol: float
+) -> _Solved:
+    """Damped Gauss-Newton steps from ``e`` until the cost stops falling by ``rel_tol``."""
+    start = current = pb.cost(e)
+    lam = 1e-3
+    accepted = 0
+    for _ in range(max_iterations):
+        linear = pb.linearise(e, pb.intrinsics(e.intr))
+        prior = _prior_system(pb, e)
+        improved = False
+        while lam < 1e8:
+            trial = _damped_step(pb, e, linear, prior, lam)
+            new = pb.cost(trial)
+            if new < current:
+                done = (current - new) <= rel_tol * current
+                e, current = trial, new
+                lam = max(lam / 3.0, 1e-9)
+                accepted += 1
+                improved = not done
+                break
+            lam *= 4.0
+        if not improved:
+            break
+    return _Solved(e, (start, current), accepted)
+
+
 def bundle_adjust(
     K: FloatArray,
     T_base_cam: FloatArray,
@@ -253,122 +465,24 @@ def bundle_adjust(
     K0 = np.asarray(K, np.float64)
     T0 = np.asarray(T_base_cam, np.float64)
     R0, C0 = _world_to_cam(T0)
-    R, C, X = R0.copy(), C0.copy(), np.asarray(points_base, np.float64).copy()
+    X = np.asarray(points_base, np.float64).copy()
     # Shared intrinsics: focal scale, principal point shift (x, y); which of them are refined.
     intr = np.array([1.0, 0.0, 0.0])
     sig_intr = np.array([sigma_focal or 0.0, sigma_principal_px or 0.0, sigma_principal_px or 0.0])
-    active = sig_intr > 0
-    S, P, N = len(R0), len(X), len(obs_view)
-    free = np.ones(S, bool)
-    free[list(fixed)] = False
-    index = -np.ones(S, np.int64)
-    index[free] = np.arange(int(free.sum()))
-    nc = int(free.sum())
-    n_intr = int(active.sum())
-    M = 6 * nc + n_intr  # reduced parameters; index M collects what is held fixed
-    # Columns of the reduced system each observation's 9 parameters (its camera, the shared
-    # intrinsics) land in.
-    cols = np.full((N, 9), M, np.int64)
-    moving = free[obs_view]
-    cols[moving, :6] = 6 * index[obs_view[moving], None] + np.arange(6)
-    cols[:, 6 + np.flatnonzero(active)] = 6 * nc + np.arange(n_intr)
-    h2 = float(robust_px) ** 2
-
-    # Pairs of observations of the same point: the parameter-parameter blocks of the Schur
-    # complement.
-    order = np.argsort(obs_point, kind="stable")
-    sorted_p = obs_point[order]
-    bounds = np.flatnonzero(np.r_[True, sorted_p[1:] != sorted_p[:-1], True])
-    first, second = [], []
-    for a in range(len(bounds) - 1):
-        idx = order[bounds[a] : bounds[a + 1]]
-        g1, g2 = np.meshgrid(idx, idx, indexing="ij")
-        first.append(g1.ravel())
-        second.append(g2.ravel())
-    pair1 = np.concatenate(first) if first else np.zeros(0, np.int64)
-    pair2 = np.concatenate(second) if second else np.zeros(0, np.int64)
-
-    def priors(R: FloatArray, C: FloatArray) -> tuple[FloatArray, FloatArray]:
-        rot = Rotation.from_matrix(R @ np.swapaxes(R0, 1, 2)).as_rotvec() / sigma_rotation_rad
-        return rot, (C - C0) / sigma_centre_m
-
-    def intrinsics(intr: FloatArray) -> FloatArray:
-        return _scaled(K0, float(intr[0]), intr[1:])
-
-    def correction(R: FloatArray, C: FloatArray, intr: FloatArray) -> FloatArray:
-        rot = Rotation.from_matrix(R @ np.swapaxes(R0, 1, 2)).as_rotvec()
-        cams = np.concatenate([rot, C - C0], axis=1)[free].ravel()
-        return np.concatenate([cams, (intr - np.array([1.0, 0.0, 0.0]))[active]])
-
-    def cost(R: FloatArray, C: FloatArray, X: FloatArray, intr: FloatArray) -> float:
-        uv, Xc = _project(intrinsics(intr), R, C, X, obs_view, obs_point)
-        e2 = np.sum((uv - obs_uv) ** 2, axis=1)
-        rho = 0.5 * h2 * np.log1p(e2 / h2)
-        rho = np.where((Xc[:, 2] > 1e-6) & np.isfinite(rho), rho, 1e12)
-        pr, pc = priors(R, C)
-        total = rho.sum() + 0.5 * np.sum(pr[free] ** 2) + 0.5 * np.sum(pc[free] ** 2)
-        dev = (intr - np.array([1.0, 0.0, 0.0]))[active] / sig_intr[active]
-        total += 0.5 * np.sum(dev**2)
-        if extra_prior is not None:
-            delta = correction(R, C, intr)
-            total += 0.5 * float(delta @ extra_prior @ delta)
-        return float(total)
-
-    start = current = cost(R, C, X, intr)
-    lam = 1e-3
-    accepted = 0
-    for _ in range(max_iterations):
-        r, w, J_par, J_point = _linearise(
-            K0, intrinsics(intr), R, C, X, obs_view, obs_point, obs_uv, h2
-        )
-        H_prior = np.zeros((M + 1, M + 1))
-        g_prior = np.zeros(M + 1)
-        pr, pc = priors(R, C)
-        for v in np.flatnonzero(free):
-            i = 6 * index[v]
-            H_prior[i : i + 3, i : i + 3] += np.eye(3) / sigma_rotation_rad**2
-            H_prior[i + 3 : i + 6, i + 3 : i + 6] += np.eye(3) / sigma_centre_m**2
-            g_prior[i : i + 3] += pr[v] / sigma_rotation_rad
-            g_prior[i + 3 : i + 6] += pc[v] / sigma_centre_m
-        for j, k in enumerate(np.flatnonzero(active)):
-            H_prior[6 * nc + j, 6 * nc + j] += 1.0 / sig_intr[k] ** 2
-            g_prior[6 * nc + j] += (intr[k] - (1.0 if k == 0 else 0.0)) / sig_intr[k] ** 2
-        if extra_prior is not None:
-            H_prior[:M, :M] += extra_prior
-            g_prior[:M] += extra_prior @ correction(R, C, intr)
-        improved = False
-        while lam < 1e8:
-            A, b, H_pp_inv, B_cp, g_p = _reduced(
-                r, w, J_par, J_point, obs_point, cols, (pair1, pair2), M, P, lam, H_prior,
-                g_prior,
-            )  # fmt: skip
-            step = np.zeros(M + 1)
-            if M:
-                step[:M] = -np.linalg.solve(A[:M, :M], b[:M])
-            rhs = g_p.copy()
-            np.add.at(rhs, obs_point, np.einsum("nji,nj->ni", B_cp, step[cols]))
-            dX = -np.einsum("nij,nj->ni", H_pp_inv, rhs)
-            cam_step = np.zeros((S, 6))
-            cam_step[free] = step[: 6 * nc].reshape(nc, 6)
-            R_new = Rotation.from_rotvec(cam_step[:, :3]).as_matrix() @ R
-            C_new, X_new = C + cam_step[:, 3:], X + dX
-            intr_new = intr.copy()
-            intr_new[active] += step[6 * nc : 6 * nc + n_intr]
-            new = cost(R_new, C_new, X_new, intr_new)
-            if new < current:
-                done = (current - new) <= rel_tol * current
-                R, C, X, intr, current = R_new, C_new, X_new, intr_new, new
-                lam = max(lam / 3.0, 1e-9)
-                accepted += 1
-                improved = not done
-                break
-            lam *= 4.0
-        if not improved:
-            break
-    T = _poses(R, C)
-    K_out = intrinsics(intr)
-    errors = reprojection_errors(K_out, T, X, obs_view, obs_point, obs_uv)
+    layout = _layout(len(R0), fixed, sig_intr > 0, obs_view, obs_point)
+    pb = _Problem(
+        K0, R0, C0, obs_view, obs_point, obs_uv, float(robust_px) ** 2, sigma_centre_m,
+        sigma_rotation_rad, sig_intr, extra_prior, layout,
+    )  # fmt: skip
+    solved = _levenberg_marquardt(
+        pb, _Estimate(R0.copy(), C0.copy(), X, intr), max_iterations, rel_tol
+    )
+    e = solved.estimate
+    T = _poses(e.R, e.C)
+    K_out = pb.intrinsics(e.intr)
+    errors = reprojection_errors(K_out, T, e.X, obs_view, obs_point, obs_uv)
     # What the images alone say about the reduced parameters at the solution (unit pixel noise).
-    r, w, J_par, J_point = _linearise(K0, K_out, R, C, X, obs_view, obs_point, obs_uv, h2)
-    info = _reduced(r, w, J_par, J_point, obs_point, cols, (pair1, pair2), M, P)[0][:M, :M]
-    return BundleResult(T, X, errors, (start, current), accepted, K_out, info)
+    r, w, J_par, J_point = pb.linearise(e, K_out)
+    A = _reduced(r, w, J_par, J_point, obs_point, layout.cols, layout.pairs, layout.M, len(e.X))[0]
+    info = A[: layout.M, : layout.M]
+    return BundleResult(T, e.X, errors, solved.cost, solved.iterations, K_out, info)
