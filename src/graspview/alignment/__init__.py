@@ -1,4 +1,5 @@
-"""Alignment: metric scale recovery from robot kinematics and pose-error metrics."""
+"""Alignment: metric scale recovery from robot kinematics (``scale``), pose metrics
+(``pose_metrics``), and placing views: capped ICP (``refine``), scene fusion (``view_fusion``)."""
 
 from graspview.alignment.pose_metrics import PoseErrors, pose_errors
 from graspview.alignment.scale import (

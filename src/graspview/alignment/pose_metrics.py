@@ -1,4 +1,5 @@
-"""Pose-error metric of the paper's alignment table: per-frame rotation and translation errors."""
+"""Pose metrics of the paper's alignment table: per-frame rotation and translation errors of
+predicted camera poses against the kinematic ones."""
 
 from __future__ import annotations
 

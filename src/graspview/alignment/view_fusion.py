@@ -261,24 +261,41 @@ def fuse_scene(
         recon, scale, T, images, masks_grid, min_relative_confidence=min_relative_confidence,
         target_min_relative_confidence=target_min_relative_confidence, drop=drop,
     )  # fmt: skip
-
-    counts = [int(v.valid.sum()) for v in views]
     if len(views) == 1:
-        # One view: nothing to average; its points as they are (what single-view grasping sees).
-        v = views[0]
-        target = (
-            np.asarray(v.target)[v.valid] if v.target is not None else np.zeros(counts[0], bool)
-        )
-        return SceneFusion(
-            v.points_base(), np.asarray(v.rgb)[v.valid], target, mode, False,
-            (ViewFusionRecord(0, counts[0]),),
-        )  # fmt: skip
-    check = pose_check or PoseCheck()
+        return _single_view(views[0], mode)
+    roi = None if roi_center_base is None else np.asarray(roi_center_base, dtype=np.float64)
+    return _kinematic_fusion(
+        recon, scale, T, views, refine=refine, roi=roi, fcfg=fusion_config or FusionConfig(),
+        rcfg=refine_config or RefineConfig(), check=pose_check or PoseCheck(),
+    )  # fmt: skip
+
+
+def _single_view(v: DepthView, mode: str) -> SceneFusion:
+    """One view: nothing to average; its points as they are (what single-view grasping sees)."""
+    count = int(v.valid.sum())
+    target = np.asarray(v.target)[v.valid] if v.target is not None else np.zeros(count, bool)
+    return SceneFusion(
+        v.points_base(), np.asarray(v.rgb)[v.valid], target, mode, False,
+        (ViewFusionRecord(0, count),),
+    )  # fmt: skip
+
+
+def _kinematic_fusion(
+    recon: Reconstruction,
+    scale: float,
+    T: FloatArray,
+    views: list[DepthView],
+    *,
+    refine: bool,
+    roi: FloatArray | None,
+    fcfg: FusionConfig,
+    rcfg: RefineConfig,
+    check: PoseCheck,
+) -> SceneFusion:
+    """Views placed with the robot's poses, checked against the model's, refined, then fused."""
+    counts = [int(v.valid.sum()) for v in views]
     predicted = predict_base_cam(T[0], recon.T_cam_model, scale)
     errs = pose_errors(T, predicted)
-    roi = None if roi_center_base is None else np.asarray(roi_center_base, dtype=np.float64)
-    fcfg = fusion_config or FusionConfig()
-    rcfg = refine_config or RefineConfig()
     roi_radius = float(max(fcfg.roi_half_extent_m))
     reference = None
     if refine:
@@ -289,17 +306,8 @@ def fuse_scene(
     used = [views[0]]
     for s in range(1, len(views)):
         rot, trans = float(errs.rot_deg[s]), float(errs.trans_m[s])
-        flagged = rot > check.max_rotation_deg or trans > check.max_translation_m
-        if flagged:
-            records.append(
-                ViewFusionRecord(
-                    s, counts[s], rot, trans, flagged=True, used=False,
-                    note=f"model and kinematic poses disagree by {rot:.1f} deg / "
-                    f"{trans * 1e3:.0f} mm (limits {check.max_rotation_deg:g} deg / "
-                    f"{check.max_translation_m * 1e3:.0f} mm): calibration or model fault; "
-                    "view left out",
-                )
-            )  # fmt: skip
+        if rot > check.max_rotation_deg or trans > check.max_translation_m:
+            records.append(_flagged(s, counts[s], rot, trans, check))
             continue
         view, info = views[s], None
         if reference is not None:
@@ -312,8 +320,19 @@ def fuse_scene(
         used.append(view)
     fused = fuse_depth_views(used, fcfg, roi_center_base=roi)
     return SceneFusion(
-        fused.points_base, fused.colors, fused.target, mode, refine, tuple(records),
+        fused.points_base, fused.colors, fused.target, "kinematic", refine, tuple(records),
         dropped_points=fused.dropped_points,
+    )  # fmt: skip
+
+
+def _flagged(s: int, count: int, rot: float, trans: float, check: PoseCheck) -> ViewFusionRecord:
+    """The record of view ``s``, left out because its model and kinematic poses disagree."""
+    return ViewFusionRecord(
+        s, count, rot, trans, flagged=True, used=False,
+        note=f"model and kinematic poses disagree by {rot:.1f} deg / "
+        f"{trans * 1e3:.0f} mm (limits {check.max_rotation_deg:g} deg / "
+        f"{check.max_translation_m * 1e3:.0f} mm): calibration or model fault; "
+        "view left out",
     )  # fmt: skip
 
 
