@@ -105,6 +105,103 @@ def _transform_columns(T: NDArray[np.float64], P: NDArray[np.float64]) -> NDArra
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class _Working:
+    """The working points (voxel centroids, or the clipped input points): the input points each
+    stands for (``weight``) and which it is of each clipped input point (``member``); ``alive`` and
+    ``steps`` grow with the chain (updated in place)."""
+
+    points: NDArray[np.float64]
+    weight: NDArray[np.int64]
+    member: NDArray[np.int64]
+    alive: NDArray[np.bool_]
+    steps: list[StepCount]
+
+    def apply(self, name: str, keep: NDArray[np.bool_]) -> None:
+        """Record a step; ``keep`` covers the alive working points, or all of them."""
+        alive, weight = self.alive, self.weight
+        ids = np.flatnonzero(alive)
+        if keep.shape[0] == alive.shape[0]:
+            dropped = ids[~keep[ids]]
+        else:
+            dropped = ids[~keep]
+        alive[dropped] = False
+        self.steps.append(StepCount(name, int(weight[dropped].sum()), int(alive.sum())))
+
+
+def _working_set(
+    P: NDArray[np.float64],
+    input_idx: NDArray[np.int64],
+    cfg: ExtractionConfig,
+    steps: list[StepCount],
+) -> _Working:
+    """Voxel down-sampling: the working set becomes weighted centroids."""
+    if cfg.voxel_size is not None and input_idx.size:
+        grid = voxel_downsample(P[input_idx], cfg.voxel_size)
+        work, weight, member = grid.points, grid.counts, grid.inverse
+    else:
+        work = P[input_idx]
+        weight = np.ones(input_idx.size, np.int64)
+        member = np.arange(input_idx.size, dtype=np.int64)
+    steps.append(StepCount("voxel", 0, work.shape[0]))
+    return _Working(work, weight, member, np.ones(work.shape[0], dtype=bool), steps)
+
+
+def _remove_outliers(w: _Working, cfg: ExtractionConfig) -> None:
+    """The statistical and radius outlier tests, both on the cloud as it was before either."""
+    # One k-NN query serves both tests (the radius test is exact from it when
+    # radius_min_neighbors <= statistical_k).
+    k_query = max(cfg.statistical_k, cfg.radius_min_neighbors)
+    if k_query > 0 and w.alive.any():
+        work = w.points
+        # The grid search radius only affects speed (rows beyond it fall back to cKDTree).
+        knn = neighbor_distances(work, k_query, search_radius=cfg.radius)
+        if cfg.statistical_k > 0:
+            w.apply(
+                "statistical",
+                statistical_outlier_mask(
+                    work,
+                    k=cfg.statistical_k,
+                    std_ratio=cfg.statistical_std_ratio,
+                    knn_distances=knn,
+                ),
+            )
+        if cfg.radius_min_neighbors > 0:
+            w.apply(
+                "radius",
+                radius_outlier_mask(
+                    work,
+                    radius=cfg.radius,
+                    min_neighbors=cfg.radius_min_neighbors,
+                    knn_distances=knn,
+                ),
+            )
+
+
+def _remove_table(w: _Working, cfg: ExtractionConfig, T: NDArray[np.float64]) -> PlaneFit | None:
+    """Table plane: remove its inliers and everything below it; the plane removed, if any."""
+    alive = w.alive
+    if not (cfg.remove_plane and alive.sum() >= 3):
+        return None
+    up = T[:3, :3].T @ np.asarray(cfg.up_base, dtype=np.float64)
+    fit = fit_plane_ransac(
+        w.points[alive],
+        distance=cfg.plane_distance,
+        iterations=cfg.plane_iterations,
+        rng=np.random.default_rng(cfg.seed),
+        up=up,
+        max_tilt_deg=cfg.plane_max_tilt_deg,
+    )
+    if fit is None:
+        return None
+    weight = w.weight[alive]
+    inlier_weight = float(weight[fit.inliers].sum()) / max(1.0, float(weight.sum()))
+    if inlier_weight >= cfg.plane_min_inlier_fraction:
+        w.apply("plane", fit.signed_distance >= cfg.plane_distance)
+        return fit
+    return None
+
+
 def extract_object(
     points: ArrayLike,
     config: ExtractionConfig | None = None,
@@ -121,7 +218,6 @@ def extract_object(
     P = check_points(points)
     n = P.shape[0]
     T = np.eye(4) if T_base_points is None else check_pose(T_base_points, "T_base_points")
-    steps: list[StepCount] = []
 
     # 1. Workspace clip (also drops non-finite points).
     P_base = P if T_base_points is None else _transform_columns(T, P)
@@ -133,82 +229,19 @@ def extract_object(
         upper=cfg.workspace_upper_base,
     )
     input_idx = np.flatnonzero(keep_in)
-    steps.append(StepCount("workspace", n - input_idx.size, input_idx.size))
-
-    # 2. Voxel down-sampling: the working set becomes weighted centroids.
-    if cfg.voxel_size is not None and input_idx.size:
-        grid = voxel_downsample(P[input_idx], cfg.voxel_size)
-        work, weight, member = grid.points, grid.counts, grid.inverse
-    else:
-        work = P[input_idx]
-        weight = np.ones(input_idx.size, np.int64)
-        member = np.arange(input_idx.size, dtype=np.int64)
-    steps.append(StepCount("voxel", 0, work.shape[0]))
-    alive = np.ones(work.shape[0], dtype=bool)
-
-    def apply(name: str, keep: NDArray[np.bool_]) -> None:
-        """Record a step; ``keep`` covers the alive working points, or all of them."""
-        ids = np.flatnonzero(alive)
-        if keep.shape[0] == alive.shape[0]:
-            dropped = ids[~keep[ids]]
-        else:
-            dropped = ids[~keep]
-        alive[dropped] = False
-        steps.append(StepCount(name, int(weight[dropped].sum()), int(alive.sum())))
-
-    # 3-4. Outliers. One k-NN query serves both tests (the radius test is exact from it when
-    # radius_min_neighbors <= statistical_k); both judge the cloud as it was before step 3.
-    k_query = max(cfg.statistical_k, cfg.radius_min_neighbors)
-    if k_query > 0 and alive.any():
-        # The grid search radius only affects speed (rows beyond it fall back to cKDTree).
-        knn = neighbor_distances(work, k_query, search_radius=cfg.radius)
-        if cfg.statistical_k > 0:
-            apply(
-                "statistical",
-                statistical_outlier_mask(
-                    work,
-                    k=cfg.statistical_k,
-                    std_ratio=cfg.statistical_std_ratio,
-                    knn_distances=knn,
-                ),
-            )
-        if cfg.radius_min_neighbors > 0:
-            apply(
-                "radius",
-                radius_outlier_mask(
-                    work,
-                    radius=cfg.radius,
-                    min_neighbors=cfg.radius_min_neighbors,
-                    knn_distances=knn,
-                ),
-            )
-
-    # 5. Table plane: remove its inliers and everything below it.
-    plane = None
-    if cfg.remove_plane and alive.sum() >= 3:
-        up = T[:3, :3].T @ np.asarray(cfg.up_base, dtype=np.float64)
-        fit = fit_plane_ransac(
-            work[alive],
-            distance=cfg.plane_distance,
-            iterations=cfg.plane_iterations,
-            rng=np.random.default_rng(cfg.seed),
-            up=up,
-            max_tilt_deg=cfg.plane_max_tilt_deg,
-        )
-        if fit is not None:
-            w = weight[alive]
-            inlier_weight = float(w[fit.inliers].sum()) / max(1.0, float(w.sum()))
-            if inlier_weight >= cfg.plane_min_inlier_fraction:
-                apply("plane", fit.signed_distance >= cfg.plane_distance)
-                plane = fit
+    steps = [StepCount("workspace", n - input_idx.size, input_idx.size)]
+    # 2. Voxel down-sampling; 3-4. outliers; 5. the table plane.
+    w = _working_set(P, input_idx, cfg, steps)
+    _remove_outliers(w, cfg)
+    plane = _remove_table(w, cfg, T)
 
     # 6. DBSCAN, keep the cluster standing for the most input points.
-    if cfg.dbscan_eps is not None and alive.any():
-        ids = np.flatnonzero(alive)
-        labels = dbscan_labels(work[ids], eps=cfg.dbscan_eps, min_points=cfg.dbscan_min_points)
-        apply("dbscan", largest_cluster_mask(labels, weights=weight[ids]))
+    if cfg.dbscan_eps is not None and w.alive.any():
+        ids = np.flatnonzero(w.alive)
+        labels = dbscan_labels(w.points[ids], eps=cfg.dbscan_eps, min_points=cfg.dbscan_min_points)
+        w.apply("dbscan", largest_cluster_mask(labels, weights=w.weight[ids]))
 
-    kept = input_idx[alive[member]]
+    kept = input_idx[w.alive[w.member]]
     return ExtractionResult(
         points=P[kept], indices=kept, steps=tuple(steps), plane=plane, n_input=n
     )

@@ -401,6 +401,102 @@ def _roi_box(
     return lo, hi
 
 
+@dataclass(frozen=True, eq=False)
+class _Field:
+    """The fused TSDF over the box from ``origin`` to ``upper``: the field, the views' summed
+    weights, and the target votes (summed target weight, summed weight of views with a mask)."""
+
+    tsdf: NDArray[np.float32]
+    weight_sum: NDArray[np.float32]
+    label_sum: NDArray[np.float32]
+    label_weight: NDArray[np.float32]
+    origin: FloatArray
+    upper: FloatArray
+
+
+def _volume_shape(lo: FloatArray, hi: FloatArray, cfg: FusionConfig) -> tuple[int, int, int]:
+    """The TSDF's voxels per axis over the box; a typed error beyond ``max_voxels``."""
+    dims = np.maximum(np.ceil((hi - lo) / cfg.voxel_m).astype(np.int64), 2)
+    if int(np.prod(dims)) > cfg.max_voxels:
+        raise FusionError(
+            f"the fusion volume would have {int(np.prod(dims))} voxels (max {cfg.max_voxels}); "
+            "use a smaller region or larger voxels"
+        )
+    return (int(dims[0]), int(dims[1]), int(dims[2]))
+
+
+def _integrate_views(
+    views: Sequence[DepthView], lo: FloatArray, hi: FloatArray, cfg: FusionConfig
+) -> _Field:
+    """Every view's truncated signed distances and target votes, averaged into one field."""
+    shape = _volume_shape(lo, hi, cfg)
+    tsdf_sum = np.zeros(shape, np.float32)
+    weight_sum = np.zeros(shape, np.float32)
+    label_sum = np.zeros(shape, np.float32)
+    label_weight = np.zeros(shape, np.float32)
+    origin = lo.astype(np.float64)
+    for s, view in enumerate(views):
+        label = np.full(view.depth_m.shape, -1, np.int8)
+        if view.target is not None:
+            label = np.asarray(view.target, dtype=np.int8)
+        _integrate(
+            tsdf_sum, weight_sum, label_sum, label_weight, origin, float(cfg.voxel_m),
+            np.ascontiguousarray(view.depth_m, dtype=np.float32),  # 0 where invalid
+            np.ascontiguousarray(view.weight, dtype=np.float32), label,
+
+            np.asarray(view.K, dtype=np.float64), inv_pose(view.T_base_cam),
+            float(cfg.truncation_m), float(cfg.anchor_label_weight if s == 0 else 1.0),
+        )  # fmt: skip
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tsdf = np.where(weight_sum > 0, tsdf_sum / np.maximum(weight_sum, 1e-12), 1.0)
+    tsdf = tsdf.astype(np.float32)
+    return _Field(tsdf, weight_sum, label_sum, label_weight, origin, hi.astype(np.float64))
+
+
+@dataclass(frozen=True, eq=False)
+class _Snapped:
+    """The views' points on the fused surface: points, colours and target flags (N total), how
+    many came from each view, and how many the field dropped as free space."""
+
+    points: FloatArray
+    colors: NDArray[np.uint8]
+    target: NDArray[np.bool_]
+    counts: tuple[int, ...]
+    dropped: int
+
+
+def _snap_views(
+    views: Sequence[DepthView], per_view: Sequence[FloatArray], f: _Field, cfg: FusionConfig
+) -> _Snapped:
+    """Each view's points moved onto the field's zero level and labelled by its voxels' votes."""
+    points, colors, targets, counts = [], [], [], []
+    dropped = 0
+    for view, pts in zip(views, per_view):
+        valid = view.valid
+        rgb = np.asarray(view.rgb)[valid]
+        own = (
+            np.asarray(view.target)[valid]
+            if view.target is not None
+            else np.zeros(len(pts), dtype=bool)
+        )
+        out, status, vote = _snap_and_label(
+            np.ascontiguousarray(pts), f.tsdf, f.weight_sum, f.label_sum, f.label_weight, f.origin,
+            f.upper, float(cfg.voxel_m), float(cfg.truncation_m),
+            int(cfg.newton_steps), float(cfg.max_snap_m), float(cfg.snap_tolerance_m),
+        )  # fmt: skip
+        keep = status >= 0
+        dropped += int(len(pts) - keep.sum())
+        label = np.where(vote >= 0, vote == 1, own)
+        points.append(out[keep])
+        colors.append(rgb[keep])
+        targets.append(label[keep])
+        counts.append(int(keep.sum()))
+    P = np.concatenate(points)
+    C = np.concatenate(colors).astype(np.uint8)
+    T = np.concatenate(targets).astype(bool)
+    return _Snapped(P, C, T, tuple(counts), dropped)
+
+
 def fuse_depth_views(
     views: Sequence[DepthView],
     config: FusionConfig | None = None,
@@ -422,64 +518,13 @@ def fuse_depth_views(
     if n_input == 0:
         raise FusionError("no view has a valid depth pixel")
     lo, hi = _roi_box(per_view, roi_center_base, cfg)
-    dims = np.maximum(np.ceil((hi - lo) / cfg.voxel_m).astype(np.int64), 2)
-    if int(np.prod(dims)) > cfg.max_voxels:
-        raise FusionError(
-            f"the fusion volume would have {int(np.prod(dims))} voxels (max {cfg.max_voxels}); "
-            "use a smaller region or larger voxels"
-        )
-    shape = (int(dims[0]), int(dims[1]), int(dims[2]))
-    tsdf_sum = np.zeros(shape, np.float32)
-    weight_sum = np.zeros(shape, np.float32)
-    label_sum = np.zeros(shape, np.float32)
-    label_weight = np.zeros(shape, np.float32)
-    origin = lo.astype(np.float64)
-    for s, view in enumerate(views):
-        label = np.full(view.depth_m.shape, -1, np.int8)
-        if view.target is not None:
-            label = np.asarray(view.target, dtype=np.int8)
-        _integrate(
-            tsdf_sum, weight_sum, label_sum, label_weight, origin, float(cfg.voxel_m),
-            np.ascontiguousarray(view.depth_m, dtype=np.float32),  # 0 where invalid
-            np.ascontiguousarray(view.weight, dtype=np.float32), label,
-
-            np.asarray(view.K, dtype=np.float64), inv_pose(view.T_base_cam),
-            float(cfg.truncation_m), float(cfg.anchor_label_weight if s == 0 else 1.0),
-        )  # fmt: skip
-    with np.errstate(invalid="ignore", divide="ignore"):
-        tsdf = np.where(weight_sum > 0, tsdf_sum / np.maximum(weight_sum, 1e-12), 1.0)
-    tsdf = tsdf.astype(np.float32)
-
-    points, colors, targets, counts = [], [], [], []
-    dropped = 0
-    for view, pts in zip(views, per_view):
-        valid = view.valid
-        rgb = np.asarray(view.rgb)[valid]
-        own = (
-            np.asarray(view.target)[valid]
-            if view.target is not None
-            else np.zeros(len(pts), dtype=bool)
-        )
-        out, status, vote = _snap_and_label(
-            np.ascontiguousarray(pts), tsdf, weight_sum, label_sum, label_weight, origin,
-            hi.astype(np.float64), float(cfg.voxel_m), float(cfg.truncation_m),
-            int(cfg.newton_steps), float(cfg.max_snap_m), float(cfg.snap_tolerance_m),
-        )  # fmt: skip
-        keep = status >= 0
-        dropped += int(len(pts) - keep.sum())
-        label = np.where(vote >= 0, vote == 1, own)
-        points.append(out[keep])
-        colors.append(rgb[keep])
-        targets.append(label[keep])
-        counts.append(int(keep.sum()))
-    P = np.concatenate(points)
-    C = np.concatenate(colors).astype(np.uint8)
-    T = np.concatenate(targets).astype(bool)
+    snapped = _snap_views(views, per_view, _integrate_views(views, lo, hi, cfg), cfg)
+    P, C, T = snapped.points, snapped.colors, snapped.target
     if cfg.output_voxel_m is not None and len(P):
         P, C, T = _merge_duplicates(P, C, T, cfg.output_voxel_m)
     return FusedCloud(
         points_base=P, colors=C, target=T, roi_lower=lo, roi_upper=hi,
-        input_points=n_input, dropped_points=dropped, view_points=tuple(counts),
+        input_points=n_input, dropped_points=snapped.dropped, view_points=snapped.counts,
     )  # fmt: skip
 
 

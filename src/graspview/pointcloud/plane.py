@@ -69,29 +69,67 @@ def fit_plane_ransac(
         raise ValueError(f"distance must be positive, got {distance}")
     if int(iterations) != iterations or iterations < 1:
         raise ValueError(f"iterations must be a positive integer, got {iterations!r}")
-    n = P.shape[0]
-    if n < 3:
+    if P.shape[0] < 3:
         return None
-    samples = rng.integers(0, n, size=(int(iterations), 3))
+    triples = _random_planes(P, rng, int(iterations))
+    if triples is None:
+        return None
+    normals, anchor = triples
+    up_vec = None
+    if up is not None:
+        up_vec = np.asarray(up, dtype=np.float64).reshape(3)
+        up_vec = up_vec / np.linalg.norm(up_vec)
+        normals, anchor = _along_up(normals, anchor, up_vec, max_tilt_deg)
+        if normals.shape[0] == 0:
+            return None
+    offsets = -np.einsum("ij,ij->i", normals, anchor)
+    best = _best_plane(P, normals, offsets, rng, distance, max_scoring_points, up_vec,
+                       max_below_fraction)  # fmt: skip
+    if best is None:
+        return None
+    normal, offset = _least_squares(P, normals[best], float(offsets[best]), distance)
+    return _oriented_fit(P, normal, offset, distance, up_vec)
+
+
+def _random_planes(
+    P: FloatArray, rng: np.random.Generator, iterations: int
+) -> tuple[FloatArray, FloatArray] | None:
+    """Unit normals and a point of the planes through ``iterations`` random point triples (the
+    degenerate triples left out); ``None`` when all are degenerate."""
+    n = P.shape[0]
+    samples = rng.integers(0, n, size=(iterations, 3))
     a, b, c = P[samples[:, 0]], P[samples[:, 1]], P[samples[:, 2]]
     normals = np.cross(b - a, c - a)
     norms = np.linalg.norm(normals, axis=1)
     good = norms > 1e-12
     if not np.any(good):
         return None
-    normals = normals[good] / norms[good, None]
-    anchor = a[good]
-    up_vec = None
-    if up is not None:
-        up_vec = np.asarray(up, dtype=np.float64).reshape(3)
-        up_vec = up_vec / np.linalg.norm(up_vec)
-        flip = normals @ up_vec < 0
-        normals[flip] *= -1.0
-        tilt_ok = normals @ up_vec >= np.cos(np.radians(max_tilt_deg))
-        normals, anchor = normals[tilt_ok], anchor[tilt_ok]
-        if normals.shape[0] == 0:
-            return None
-    offsets = -np.einsum("ij,ij->i", normals, anchor)
+    return normals[good] / norms[good, None], a[good]
+
+
+def _along_up(
+    normals: FloatArray, anchor: FloatArray, up_vec: FloatArray, max_tilt_deg: float
+) -> tuple[FloatArray, FloatArray]:
+    """The hypotheses within ``max_tilt_deg`` of ``up_vec``, their normals oriented along it."""
+    flip = normals @ up_vec < 0
+    normals[flip] *= -1.0
+    tilt_ok = normals @ up_vec >= np.cos(np.radians(max_tilt_deg))
+    return normals[tilt_ok], anchor[tilt_ok]
+
+
+def _best_plane(
+    P: FloatArray,
+    normals: FloatArray,
+    offsets: FloatArray,
+    rng: np.random.Generator,
+    distance: float,
+    max_scoring_points: int,
+    up_vec: FloatArray | None,
+    max_below_fraction: float,
+) -> int | None:
+    """The hypothesis with the most inliers among random scoring points; ``None`` when every
+    supporting plane has too much of the scene below it."""
+    n = P.shape[0]
     score_idx = rng.choice(n, size=min(n, max_scoring_points), replace=False)
     S = P[score_idx]
     # Column arithmetic instead of a BLAS product: multithreaded OpenBLAS is erratic for these
@@ -105,9 +143,13 @@ def fit_plane_ransac(
         counts = np.where(below <= max_below_fraction * len(score_idx), counts, -1)
         if counts.max() < 3:
             return None
-    best = int(np.argmax(counts))
-    normal, offset = normals[best], float(offsets[best])
+    return int(np.argmax(counts))
 
+
+def _least_squares(
+    P: FloatArray, normal: FloatArray, offset: float, distance: float
+) -> tuple[FloatArray, float]:
+    """The plane refitted (SVD) to its inliers, twice."""
     # Two least-squares refinements: the RANSAC plane from 3 noisy points is tilted.
     for _ in range(2):
         inliers = np.abs(_plane_distance(P, normal, offset)) < distance
@@ -118,6 +160,13 @@ def fit_plane_ransac(
         _, _, vt = np.linalg.svd(Q - centroid, full_matrices=False)
         normal = vt[2]
         offset = -float(normal @ centroid)
+    return normal, offset
+
+
+def _oriented_fit(
+    P: FloatArray, normal: FloatArray, offset: float, distance: float, up_vec: FloatArray | None
+) -> PlaneFit:
+    """The fit, its normal along ``up_vec`` or else towards most of the non-inlier points."""
     if up_vec is not None and normal @ up_vec < 0:
         normal, offset = -normal, -offset
     signed = _plane_distance(P, normal, offset)

@@ -68,28 +68,28 @@ def _cylinder_surface(
     return np.column_stack([rho * np.cos(theta), rho * np.sin(theta), z])
 
 
-def tabletop_scene(
-    rng: np.random.Generator,
-    n_points: int = 200_000,
-    *,
-    n_objects: int = 4,
-    object_fraction: float = 0.35,
-    outlier_fraction: float = 0.01,
-    background_fraction: float = 0.03,
-    noise_m: float = 0.001,
-    table_center_base: tuple[float, float] = (0.5, 0.0),
-    table_size_m: tuple[float, float] = (0.6, 0.6),
-) -> SyntheticScene:
-    """Generate a clutter scene of about ``n_points`` points (exactly ``n_points``)."""
-    if n_points < 100 or n_objects < 1:
-        raise ValueError("need n_points >= 100 and n_objects >= 1")
-    fractions = object_fraction + outlier_fraction + background_fraction
-    if not 0.0 <= fractions < 1.0:
-        raise ValueError("object, outlier and background fractions must sum to less than 1")
-    cx, cy = table_center_base
-    hx, hy = table_size_m[0] / 2, table_size_m[1] / 2
+@dataclass(frozen=True)
+class _Table:
+    """The table top: centre ``(cx, cy)`` and half-sizes ``(hx, hy)`` (base frame, metres)."""
 
-    # Object footprints: rejection-sample centres at least 5 cm apart (edge to edge).
+    cx: float
+    cy: float
+    hx: float
+    hy: float
+
+
+@dataclass(frozen=True)
+class _Objects:
+    """The objects: shape (kind, dimensions), footprint centre and footprint radius of each."""
+
+    shapes: list[tuple[str, NDArray[np.float64]]]
+    centers: list[NDArray[np.float64]]
+    radii: list[float]
+
+
+def _place_objects(rng: np.random.Generator, n_objects: int, table: _Table) -> _Objects:
+    """Object footprints: rejection-sample centres at least 5 cm apart (edge to edge)."""
+    cx, cy, hx, hy = table.cx, table.cy, table.hx, table.hy
     shapes: list[tuple[str, NDArray[np.float64]]] = []
     centers: list[NDArray[np.float64]] = []
     radii: list[float] = []
@@ -113,38 +113,64 @@ def tabletop_scene(
             raise ValueError("could not place the objects without overlap; use fewer objects")
         centers.append(c)
         radii.append(footprint)
+    return _Objects(shapes, centers, radii)
 
-    def area(shape: tuple[str, NDArray[np.float64]]) -> float:
-        kind, d = shape
-        if kind == "box":
-            return float(d[0] * d[1] + 2 * d[2] * (d[0] + d[1]))
-        return float(np.pi * d[0] ** 2 + 2 * np.pi * d[0] * d[1])
 
-    areas = np.array([area(s) for s in shapes])
-    n_obj_total = round(object_fraction * n_points)
-    n_obj = np.floor(n_obj_total * areas / areas.sum()).astype(int)
-    n_out = round(outlier_fraction * n_points)
-    n_bg = round(background_fraction * n_points)
-    n_table = n_points - int(n_obj.sum()) - n_out - n_bg
+def _surface_area(shape: tuple[str, NDArray[np.float64]]) -> float:
+    """The sampled surface of a shape: a box's top and sides, a cylinder's top and side."""
+    kind, d = shape
+    if kind == "box":
+        return float(d[0] * d[1] + 2 * d[2] * (d[0] + d[1]))
+    return float(np.pi * d[0] ** 2 + 2 * np.pi * d[0] * d[1])
 
-    parts, labels, colors = [], [], []
-    table = np.column_stack(
+
+def _table_points(
+    rng: np.random.Generator, n_table: int, table: _Table, objects: _Objects
+) -> NDArray[np.float64]:
+    """``n_table`` samples of the table top, none under an object."""
+    cx, cy, hx, hy = table.cx, table.cy, table.hx, table.hy
+    centers, radii = objects.centers, objects.radii
+    points = np.column_stack(
         [cx + rng.uniform(-hx, hx, n_table), cy + rng.uniform(-hy, hy, n_table), np.zeros(n_table)]
     )
     # Drop table samples under the objects (they would be hidden) by moving them elsewhere.
     for c, r in zip(centers, radii):
-        under = np.hypot(table[:, 0] - c[0], table[:, 1] - c[1]) < r
+        under = np.hypot(points[:, 0] - c[0], points[:, 1] - c[1]) < r
         while np.any(under):
             m = int(under.sum())
-            table[under, 0] = cx + rng.uniform(-hx, hx, m)
-            table[under, 1] = cy + rng.uniform(-hy, hy, m)
+            points[under, 0] = cx + rng.uniform(-hx, hx, m)
+            points[under, 1] = cy + rng.uniform(-hy, hy, m)
             under = np.zeros(n_table, dtype=bool)
             for c2, r2 in zip(centers, radii):
-                under |= np.hypot(table[:, 0] - c2[0], table[:, 1] - c2[1]) < r2
-    parts.append(table)
+                under |= np.hypot(points[:, 0] - c2[0], points[:, 1] - c2[1]) < r2
+    return points
+
+
+@dataclass(frozen=True)
+class _Parts:
+    """The scene's parts in drawing order: points, labels and colours of each."""
+
+    points: list[NDArray[np.float64]]
+    labels: list[NDArray[np.int64]]
+    colors: list[NDArray[np.int64]]
+
+
+def _draw_parts(
+    rng: np.random.Generator,
+    table: _Table,
+    objects: _Objects,
+    n_obj: NDArray[np.int64],
+    n_out: int,
+    n_bg: int,
+    n_table: int,
+) -> _Parts:
+    """The table, each object (``n_obj`` points each), the outliers and the background wall."""
+    cx, cy, hx, hy = table.cx, table.cy, table.hx, table.hy
+    parts, labels, colors = [], [], []
+    parts.append(_table_points(rng, n_table, table, objects))
     labels.append(np.full(n_table, LABEL_TABLE))
     colors.append(np.tile([150, 120, 90], (n_table, 1)))
-    for k, ((kind, d), c, m) in enumerate(zip(shapes, centers, n_obj)):
+    for k, ((kind, d), c, m) in enumerate(zip(objects.shapes, objects.centers, n_obj)):
         pts = _box_surface(rng, d, m) if kind == "box" else _cylinder_surface(rng, d[0], d[1], m)
         pts[:, :2] += c
         parts.append(pts)
@@ -161,16 +187,48 @@ def tabletop_scene(
     parts.append(wall)
     labels.append(np.full(n_bg, LABEL_BACKGROUND))
     colors.append(np.tile([200, 200, 200], (n_bg, 1)))
+    return _Parts(parts, labels, colors)
 
-    points = np.concatenate(parts)
-    surface = np.concatenate(labels) >= 0
+
+def tabletop_scene(
+    rng: np.random.Generator,
+    n_points: int = 200_000,
+    *,
+    n_objects: int = 4,
+    object_fraction: float = 0.35,
+    outlier_fraction: float = 0.01,
+    background_fraction: float = 0.03,
+    noise_m: float = 0.001,
+    table_center_base: tuple[float, float] = (0.5, 0.0),
+    table_size_m: tuple[float, float] = (0.6, 0.6),
+) -> SyntheticScene:
+    """Generate a clutter scene of about ``n_points`` points (exactly ``n_points``)."""
+    if n_points < 100 or n_objects < 1:
+        raise ValueError("need n_points >= 100 and n_objects >= 1")
+    fractions = object_fraction + outlier_fraction + background_fraction
+    if not 0.0 <= fractions < 1.0:
+        raise ValueError("object, outlier and background fractions must sum to less than 1")
+    cx, cy = table_center_base
+    table = _Table(cx, cy, table_size_m[0] / 2, table_size_m[1] / 2)
+    objects = _place_objects(rng, n_objects, table)
+
+    areas = np.array([_surface_area(s) for s in objects.shapes])
+    n_obj_total = round(object_fraction * n_points)
+    n_obj = np.floor(n_obj_total * areas / areas.sum()).astype(int)
+    n_out = round(outlier_fraction * n_points)
+    n_bg = round(background_fraction * n_points)
+    n_table = n_points - int(n_obj.sum()) - n_out - n_bg
+    parts = _draw_parts(rng, table, objects, n_obj, n_out, n_bg, n_table)
+
+    points = np.concatenate(parts.points)
+    surface = np.concatenate(parts.labels) >= 0
     points[surface] += rng.normal(0.0, noise_m, (int(surface.sum()), 3))
     order = rng.permutation(points.shape[0])
     return SyntheticScene(
         points_base=points[order],
-        colors=np.concatenate(colors).astype(np.uint8)[order],
-        labels=np.concatenate(labels).astype(np.int64)[order],
-        centers_base=np.array(centers),
+        colors=np.concatenate(parts.colors).astype(np.uint8)[order],
+        labels=np.concatenate(parts.labels).astype(np.int64)[order],
+        centers_base=np.array(objects.centers),
     )
 
 
