@@ -6,13 +6,9 @@ import numpy as np
 import pytest
 
 from graspview.perception.base import EmptyMaskError, InvalidImageError, Prompts, TargetNotFound
-from graspview.perception.oracle import (
-    OracleGrounder,
-    OracleSegmenter,
-    TruthBook,
-    resolve_query_by_name,
-)
 from graspview.robots.base import GroundTruth, Observation
+from graspview.sim.oracle import OracleGrounder, OracleSegmenter, TruthBook
+from graspview.sim.query import make_library_resolver, resolve_query_by_name
 
 NAMES = ("red_mug_0", "blue_mug_1", "bottle_2", "banana_3")
 
@@ -95,9 +91,6 @@ def test_book_forgets_oldest() -> None:
 
 
 def test_library_resolver_uses_kinds_aliases_and_colours() -> None:
-    pytest.importorskip("graspview.sim.objects")
-    from graspview.perception.oracle import make_library_resolver
-
     names = ("ketchup", "bottle", "mug", "mug_2", "cereal_box")
 
     class Record:

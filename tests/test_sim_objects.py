@@ -49,7 +49,7 @@ def test_unknown_kind_lists_the_known_ones() -> None:
 def test_visual_meshes_are_watertight_and_fast_to_build() -> None:
     t0 = time.perf_counter()
     for kind in objects.KINDS:
-        visuals, collisions, _ = objects._BY_KIND[kind].build()
+        visuals, collisions, _ = objects.BY_KIND[kind].build()
         for part in visuals:
             assert part.mesh.is_watertight, (kind, part.name)
             assert part.mesh.volume > 0, (kind, part.name)
@@ -155,40 +155,3 @@ def test_scripted_grasps_fit_the_2f85(kind: str) -> None:
         assert tip_z + spec.rest_height_m > 0.0
         # The closing axis (TCP +x) is horizontal: the fingers close parallel to the table.
         assert abs(T[2, 0]) < 1e-9
-
-
-def test_name_lookup_for_queries() -> None:
-    assert objects.kind_from_query("the red ketchup bottle") == "ketchup"
-    assert objects.kind_from_query("Pick up the translucent bottle.") == "bottle"
-    assert objects.kind_from_query("grasp the star fruit") == "carambola"
-    assert objects.kind_from_query("the roll of tape") == "tape"
-    assert objects.kind_from_name("Cereal_Box") == "cereal_box"
-    assert objects.kind_from_name("starfruit") == "carambola"
-    # Colour disambiguates among candidates sharing an alias.
-    boxes = ("cereal_box", "cracker_box", "tissue_box")
-    assert objects.query_score("the blue box", "tissue_box", "blue") > objects.query_score(
-        "the blue box", "cracker_box", "red"
-    )
-    assert objects.query_score("the green mango", "mango") < objects.query_score(
-        "the mango", "mango"
-    )
-    assert objects.kind_from_query("cracker box", boxes) == "cracker_box"
-    with pytest.raises(ValueError, match="names none of"):
-        objects.kind_from_query("the purple elephant")
-    with pytest.raises(ValueError, match="unknown object kind"):
-        objects.kind_from_name("elephant")
-
-
-def test_best_object_for_query_uses_instance_colours() -> None:
-    from graspview.sim.types import ObjectInfo
-
-    placed = [
-        ObjectInfo("cereal_box", "cereal_box_0", 0.35, (0.19, 0.07, 0.27), False, colour="red"),
-        ObjectInfo("tissue_box", "tissue_box_0", 0.15, (0.23, 0.12, 0.09), False, colour="blue"),
-        ObjectInfo("bottle", "bottle", 0.12, (0.065, 0.065, 0.208), True, True, colour="clear"),
-    ]
-    assert objects.best_object_for_query("the blue box", placed).name == "tissue_box_0"
-    assert objects.best_object_for_query("the red box", placed).name == "cereal_box_0"
-    assert objects.best_object_for_query("the transparent bottle", placed).name == "bottle"
-    with pytest.raises(ValueError, match="names none of the objects present"):
-        objects.best_object_for_query("the banana", placed)

@@ -181,7 +181,7 @@ class ClearQuery:
             return True
         if kind not in self.kinds:
             return False
-        from graspview.sim.objects import query_score
+        from graspview.sim.query import query_score
 
         return self.phrase in categories() or query_score(self.phrase, kind, colour or None) > 0
 
@@ -190,7 +190,8 @@ def parse_clear_query(text: str) -> ClearQuery:
     """A clear query: "everything" (or "whatever is most graspable now"), a kind or alias with or
     without a colour ("the mango", "every red can", "all boxes"), or a category (fruit, food,
     container, target, distractor). Raises :class:`UnknownQueryError` for anything else."""
-    from graspview.sim.objects import KINDS, query_score
+    from graspview.sim.objects import KINDS
+    from graspview.sim.query import query_score
 
     if not isinstance(text, str):
         raise UnknownQueryError(f"the query must be text, got {type(text).__name__}")

@@ -85,7 +85,8 @@ def emulation_noise(name: str) -> Any:
 
 def target_kind_for_query(query: str) -> str:
     """The paper target a query names (scene generation needs to know which to occlude)."""
-    from graspview.sim.objects import TARGETS, query_score
+    from graspview.sim.objects import TARGETS
+    from graspview.sim.query import query_score
 
     if not isinstance(query, str) or not query.strip():
         raise UsageError(f"the query is empty; name one of the eight targets: {', '.join(TARGETS)}")

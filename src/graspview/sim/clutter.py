@@ -515,6 +515,7 @@ def make_clutter_scene(
     from functools import partial
 
     from graspview.sim import objects
+    from graspview.sim.query import kind_from_name
     from graspview.sim.robot import SimRobot
     from graspview.sim.types import ObjectPlacement
     from graspview.sim.world import CameraConfig as _CameraConfig
@@ -543,7 +544,7 @@ def make_clutter_scene(
             spares = drawn[n_objects : 2 * n_objects]
     else:
         try:
-            chosen = [objects.kind_from_name(k) for k in kinds]
+            chosen = [kind_from_name(k) for k in kinds]
         except ValueError as exc:
             raise ClutterInputError(str(exc)) from exc
         if len(chosen) != n_objects:

@@ -21,9 +21,8 @@ Frames and conventions
 
 from __future__ import annotations
 
-import re
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import cache
 from typing import TYPE_CHECKING
@@ -514,7 +513,9 @@ PURPLE, BLACK = (0.45, 0.2, 0.55), (0.1, 0.1, 0.1)
 
 
 @dataclass(frozen=True)
-class _Entry:
+class CatalogueEntry:
+    """One kind of the catalogue as written: its words, physics and geometry builder."""
+
     kind: str
     is_target: bool
     description: str
@@ -532,8 +533,8 @@ CARD = (0.6, 0.005, 0.0001)
 METAL = (0.5, 0.005, 0.0001)
 WOOD = (0.6, 0.005, 0.0001)
 
-_ENTRIES: tuple[_Entry, ...] = (
-    _Entry(
+ENTRIES: tuple[CatalogueEntry, ...] = (
+    CatalogueEntry(
         "kettle",
         True,
         "a steel stovetop kettle with a black arched handle",
@@ -543,7 +544,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         METAL,
         _build_kettle,
     ),
-    _Entry(
+    CatalogueEntry(
         "bottle",
         True,
         "an empty translucent plastic water bottle with a blue cap",
@@ -561,7 +562,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         _build_bottle,
         True,
     ),
-    _Entry(
+    CatalogueEntry(
         "carambola",
         True,
         "a yellow star fruit",
@@ -571,7 +572,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         FRUIT,
         _build_carambola,
     ),
-    _Entry(
+    CatalogueEntry(
         "banana",
         True,
         "a yellow banana",
@@ -581,7 +582,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         FRUIT,
         _build_banana,
     ),
-    _Entry(
+    CatalogueEntry(
         "mango",
         True,
         "an orange-yellow mango",
@@ -591,7 +592,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         FRUIT,
         _build_mango,
     ),
-    _Entry(
+    CatalogueEntry(
         "tape",
         True,
         "a roll of masking tape",
@@ -601,7 +602,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         PLASTIC,
         _build_tape,
     ),
-    _Entry(
+    CatalogueEntry(
         "ruler",
         True,
         "a wooden ruler",
@@ -611,7 +612,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         WOOD,
         _build_ruler,
     ),
-    _Entry(
+    CatalogueEntry(
         "ketchup",
         True,
         "a red ketchup squeeze bottle with a white cap",
@@ -622,7 +623,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         _build_ketchup,
     ),
     # Distractors / occluders (YCB-like sizes where a YCB counterpart exists).
-    _Entry(
+    CatalogueEntry(
         "cereal_box",
         False,
         "a cereal box",
@@ -632,7 +633,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         CARD,
         lambda: _box_object((0.19, 0.07, 0.27), YELLOW, "print"),
     ),
-    _Entry(
+    CatalogueEntry(
         "cracker_box",
         False,
         "a cracker box",
@@ -642,7 +643,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         CARD,
         lambda: _box_object((0.16, 0.06, 0.21), RED, "print"),
     ),
-    _Entry(
+    CatalogueEntry(
         "tissue_box",
         False,
         "a tissue box",
@@ -652,7 +653,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         CARD,
         lambda: _box_object((0.23, 0.12, 0.09), BLUE, "print"),
     ),
-    _Entry(
+    CatalogueEntry(
         "book",
         False,
         "a book lying flat",
@@ -662,7 +663,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         CARD,
         lambda: _box_object((0.23, 0.16, 0.035), BLUE, "print"),
     ),
-    _Entry(
+    CatalogueEntry(
         "soda_can",
         False,
         "a soda can",
@@ -672,7 +673,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         METAL,
         lambda: _can_object(0.033, 0.122, RED, "stripes"),
     ),
-    _Entry(
+    CatalogueEntry(
         "chips_can",
         False,
         "a tall chips can",
@@ -682,7 +683,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         CARD,
         lambda: _can_object(0.038, 0.25, GREEN, "stripes"),
     ),
-    _Entry(
+    CatalogueEntry(
         "mug",
         False,
         "a mug",
@@ -692,7 +693,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         PLASTIC,
         _build_mug,
     ),
-    _Entry(
+    CatalogueEntry(
         "paper_cup",
         False,
         "a paper cup",
@@ -702,7 +703,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         CARD,
         _build_paper_cup,
     ),
-    _Entry(
+    CatalogueEntry(
         "jar",
         False,
         "a jam jar",
@@ -712,7 +713,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         METAL,
         _build_jar,
     ),
-    _Entry(
+    CatalogueEntry(
         "sponge",
         False,
         "a kitchen sponge",
@@ -722,7 +723,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         FRUIT,
         _build_sponge,
     ),
-    _Entry(
+    CatalogueEntry(
         "apple",
         False,
         "an apple",
@@ -732,7 +733,7 @@ _ENTRIES: tuple[_Entry, ...] = (
         FRUIT,
         _build_apple,
     ),
-    _Entry(
+    CatalogueEntry(
         "wood_block",
         False,
         "a wooden block",
@@ -744,13 +745,14 @@ _ENTRIES: tuple[_Entry, ...] = (
     ),
 )
 
-_BY_KIND: dict[str, _Entry] = {e.kind: e for e in _ENTRIES}
-TARGETS: tuple[str, ...] = tuple(e.kind for e in _ENTRIES if e.is_target)
-DISTRACTORS: tuple[str, ...] = tuple(e.kind for e in _ENTRIES if not e.is_target)
+BY_KIND: dict[str, CatalogueEntry] = {e.kind: e for e in ENTRIES}
+TARGETS: tuple[str, ...] = tuple(e.kind for e in ENTRIES if e.is_target)
+DISTRACTORS: tuple[str, ...] = tuple(e.kind for e in ENTRIES if not e.is_target)
 KINDS: tuple[str, ...] = TARGETS + DISTRACTORS
 
 
-def _unknown(kind: str) -> ValueError:
+def unknown_kind(kind: str) -> ValueError:
+    """The error for a kind the catalogue does not know; it lists the known ones."""
     return ValueError(
         f"unknown object kind {kind!r}; known targets: {', '.join(TARGETS)}; "
         f"known distractors: {', '.join(DISTRACTORS)}"
@@ -784,9 +786,9 @@ def _collision_min_z(part: CollisionPart) -> float:
 @cache
 def object_spec(kind: str) -> ObjectSpec:
     """The frozen catalogue entry of ``kind`` (geometry built once and cached)."""
-    entry = _BY_KIND.get(kind)
+    entry = BY_KIND.get(kind)
     if entry is None:
-        raise _unknown(kind)
+        raise unknown_kind(kind)
     visuals, cols, grasps = entry.build()
     import trimesh
 
@@ -990,96 +992,3 @@ def add_object(
         transparent=os.transparent,
         colour=colour_word,
     )
-
-
-# --------------------------------------------------------------------------------------------
-# Name lookup for language queries
-
-
-def _normalise(text: str) -> str:
-    t = re.sub(r"[^a-z0-9 ]+", " ", text.lower().replace("_", " ").replace("-", " "))
-    return re.sub(r"\s+", " ", t).strip()
-
-
-def kind_from_name(name: str) -> str:
-    """Exact kind or alias (case/underscore insensitive) -> kind. Raises ValueError when unknown."""
-    key = _normalise(name)
-    for e in _ENTRIES:
-        if key == _normalise(e.kind):
-            return e.kind
-    for e in _ENTRIES:  # targets first: "bottle" means the paper's translucent bottle
-        if key in (_normalise(a) for a in e.aliases):
-            return e.kind
-    raise _unknown(name)
-
-
-def query_score(query: str, kind: str, colour: str | None = None) -> float:
-    """How well ``query`` names an object of ``kind`` (with instance ``colour``): 0 = not at all.
-
-    The longest alias found as whole words scores its word count; a colour word of the query that
-    matches adds 0.5 and one that contradicts the object's colour subtracts 1.
-    """
-    spec_entry = _BY_KIND.get(kind)
-    if spec_entry is None:
-        raise _unknown(kind)
-    q = f" {_normalise(query)} "
-    best = 0.0
-    for alias in (spec_entry.kind, *spec_entry.aliases):
-        a = _normalise(alias)
-        if f" {a} " in q:
-            best = max(best, float(len(a.split())))
-    if best == 0.0:
-        return 0.0
-    words = set(q.split())
-    said = words & ALL_COLOUR_WORDS
-    own = {colour} if colour else {c for c, _ in spec_entry.palette}
-    own |= {syn for c in own for syn in COLOUR_SYNONYMS.get(c, ())}
-    if said & own:
-        best += 0.5
-    elif said:
-        best -= 1.0
-    return max(best, 0.0)
-
-
-# Words a query may use for a palette colour (a query's colour word contradicting the object's
-# colour lowers the score, so these must not count as contradictions).
-COLOUR_SYNONYMS: dict[str, tuple[str, ...]] = {
-    "clear": ("transparent", "translucent", "see through"),
-    "silver": ("steel", "metal", "metallic", "grey", "gray"),
-    "beige": ("cream",),
-    "wooden": ("wood", "brown"),
-    "orange": ("yellow",),  # mangoes are called either
-}
-ALL_COLOUR_WORDS: frozenset[str] = frozenset(
-    {c for e in _ENTRIES for c, _ in e.palette} | {w for ws in COLOUR_SYNONYMS.values() for w in ws}
-)
-
-
-def kind_from_query(query: str, candidates: tuple[str, ...] | None = None) -> str:
-    """Best-matching kind for a free-text query, e.g. "the red ketchup bottle" -> "ketchup".
-
-    ``candidates`` restricts the choice (e.g. the kinds present in a scene). Raises ValueError when
-    nothing matches.
-    """
-    kinds = KINDS if candidates is None else candidates
-    for k in kinds:
-        if k not in _BY_KIND:
-            raise _unknown(k)
-    scored = [(query_score(query, k), -i, k) for i, k in enumerate(kinds)]
-    best = max(scored)
-    if best[0] <= 0.0:
-        raise ValueError(f"query {query!r} names none of: {', '.join(kinds)}")
-    return best[2]
-
-
-def best_object_for_query(query: str, objects_: Sequence[ObjectInfo]) -> ObjectInfo:
-    """The placed object (e.g. one of ``SimWorld.objects``) that ``query`` names best, using each
-    instance's kind and colour; ties go to the earlier object. Raises ValueError when none fits."""
-    if not objects_:
-        raise ValueError("no objects to match the query against")
-    scored = [(query_score(query, o.kind, o.colour or None), -i) for i, o in enumerate(objects_)]
-    best, neg_i = max(scored)
-    if best <= 0.0:
-        kinds = ", ".join(sorted({o.kind for o in objects_}))
-        raise ValueError(f"query {query!r} names none of the objects present ({kinds})")
-    return objects_[-neg_i]

@@ -242,7 +242,8 @@ def _probe_robot(camera: CameraConfig) -> SimRobot:
 
 
 def _check_request(target: str, occlusion: str, distance_m: float) -> str:
-    from graspview.sim.objects import TARGETS, kind_from_name
+    from graspview.sim.objects import TARGETS
+    from graspview.sim.query import kind_from_name
 
     try:
         kind = kind_from_name(target)  # ValueError listing the known kinds

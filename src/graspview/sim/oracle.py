@@ -1,23 +1,23 @@
 """``oracle`` grounding and segmentation: the simulator's segmentation buffer (simulation only).
 
-These are labelled upper bounds, not perception: they read ``Observation.truth``. The protocols
-take only an image, so each oracle keeps a :class:`TruthBook` that maps an image (by a checksum of
-its pixels) to the :class:`GroundTruth` captured with it; call ``observe(observation)`` for every
-capture (the grounder and segmenter may share one book).
+These are labelled upper bounds, not perception: they read ``Observation.truth``, so they live
+beside the simulator rather than among the perception backends. The protocols take only an image,
+so each oracle keeps a :class:`TruthBook` that maps an image (by a checksum of its pixels) to the
+:class:`GroundTruth` captured with it; call ``observe(observation)`` for every capture (the
+grounder and segmenter may share one book).
 
-Query resolution: the object library's ``query_score`` (kind, aliases, colour words) through
-:func:`make_library_resolver`, given the scene's object records (``Scene.objects``) or, without
-them, kinds read from the names (``"mug_2"`` is a mug). :func:`resolve_query_by_name` matches the
-query's words against the words of the object names only (``"red_mug_1"`` answers "the red mug").
-Several equally good matches are an error (``TargetNotFound`` saying "ambiguous"), never a guess.
+Query resolution (:mod:`graspview.sim.query`): the object library's ``query_score`` (kind,
+aliases, colour words) through :func:`~graspview.sim.query.make_library_resolver`, given the
+scene's object records (``Scene.objects``) or, without them, kinds read from the names (``"mug_2"``
+is a mug); or any other :data:`~graspview.sim.query.Resolver`, such as
+:func:`~graspview.sim.query.resolve_query_by_name`.
 """
 
 from __future__ import annotations
 
-import re
 import zlib
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,76 +31,7 @@ from graspview.perception.base import (
     check_image,
 )
 from graspview.robots.base import GroundTruth, Observation
-
-# Words that say what to do, not which object: ignored when matching a query to names.
-_FILLER = frozenset(
-    "a an the this that please pick up grasp grab get take lift me object item thing to of on in "
-    "at from and with which is it its one".split()
-)
-
-Resolver = Callable[[str, Sequence[str]], int]
-
-
-def _words(text: str) -> list[str]:
-    words = [w for w in re.split(r"[^a-z0-9]+", text.lower()) if w and not w.isdigit()]
-    # Crude singular form so "bottles" matches "bottle"; good enough for object names.
-    return [w[:-1] if len(w) > 3 and w.endswith("s") and not w.endswith("ss") else w for w in words]
-
-
-def resolve_query_by_name(query: str, object_names: Sequence[str]) -> int:
-    """Index of the object whose name shares the most words with ``query``.
-
-    Raises TargetNotFound when no name shares a word, or when several share equally many (the
-    query is ambiguous: nothing is silently chosen).
-    """
-    wanted = [w for w in _words(query) if w not in _FILLER]
-    if not wanted:
-        raise TargetNotFound(query, "the query names no object")
-    if query.strip().lower() in (n.lower() for n in object_names):
-        return [n.lower() for n in object_names].index(query.strip().lower())
-    scores = [float(sum(w in set(_words(name)) for w in wanted)) for name in object_names]
-    return _pick(query, object_names, scores)
-
-
-def _pick(query: str, object_names: Sequence[str], scores: Sequence[float]) -> int:
-    best = max(scores, default=0.0)
-    if best <= 0:
-        raise TargetNotFound(query, f"no object matches; objects: {', '.join(object_names)}")
-    winners = [i for i, s in enumerate(scores) if s == best]
-    if len(winners) > 1:
-        names = ", ".join(object_names[i] for i in winners)
-        raise TargetNotFound(query, f"ambiguous, it matches {names}")
-    return winners[0]
-
-
-def make_library_resolver(objects: Sequence[object] = ()) -> Resolver:
-    """A resolver backed by the object library's ``query_score`` (kinds, aliases, colours).
-
-    ``objects``: records with ``name``, ``kind`` and optionally ``colour`` (``SceneObject`` or
-    ``ObjectInfo``); an object without a record gets its kind from its name (``"mug_2"`` -> mug)
-    and the kind's palette for colours. Names that are no library kind fall back to name words.
-    Falls back to :func:`resolve_query_by_name` when the object library is not importable.
-    """
-    try:
-        from graspview.sim.objects import query_score
-    except ImportError:
-        return resolve_query_by_name
-    records = {str(o.name): (str(o.kind), getattr(o, "colour", None)) for o in objects}  # type: ignore[attr-defined]
-
-    def resolve(query: str, object_names: Sequence[str]) -> int:
-        if not [w for w in _words(query) if w not in _FILLER]:
-            raise TargetNotFound(query, "the query names no object")
-        scores = []
-        for name in object_names:
-            kind, colour = records.get(name, (re.sub(r"_\d+$", "", name), None))
-            try:
-                scores.append(float(query_score(query, kind, colour)))
-            except ValueError:  # not a library kind: match the words of its name
-                wanted = [w for w in _words(query) if w not in _FILLER]
-                scores.append(float(sum(w in set(_words(name)) for w in wanted)))
-        return _pick(query, object_names, scores)
-
-    return resolve
+from graspview.sim.query import Resolver, make_library_resolver
 
 
 def image_key(image: NDArray[np.uint8]) -> tuple[tuple[int, ...], int]:
