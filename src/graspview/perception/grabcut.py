@@ -118,40 +118,51 @@ class GrabCutSegmenter:
         depth: NDArray[np.floating[Any]] | None = None,
     ) -> Mask:
         """Target mask at image resolution; ``depth`` (H, W) metres (0 = none) refines it."""
-        import cv2
-
         cfg = self.config
         img = check_image(image)
         H, W = img.shape[:2]
-        if prompts.empty:
-            raise InvalidPromptError("grabcut needs a box or point prompt; got no prompts")
-        if depth is not None:
-            depth = np.asarray(depth, dtype=np.float64)
-            if depth.shape != (H, W):
-                raise ValueError(f"depth shape {depth.shape} does not match the image {(H, W)}")
-        points = np.asarray(prompts.points, dtype=np.float64).reshape(-1, 2)
-        labels = np.asarray(prompts.point_labels, dtype=np.int64).reshape(-1)
-        if labels.size != len(points):
-            raise InvalidPromptError(f"{len(points)} prompt points but {labels.size} point labels")
+        depth, points, labels = _check_prompts(prompts, depth, (H, W))
         box = self._box(prompts, points, labels, H, W)
-        x0, y0, x1, y1 = box
         from_box = len(np.asarray(prompts.boxes).reshape(-1, 4)) > 0
-        if from_box and (x1 - x0) * (y1 - y0) > cfg.max_box_fraction * H * W:
-            raise InvalidPromptError(
-                f"the prompt box [{x0}, {y0}, {x1}, {y1}] covers "
-                f"{(x1 - x0) * (y1 - y0) / (H * W):.0%} of the {W}x{H} image: nothing is left "
-                "outside it to model the background from; draw the box around the object"
+        if from_box:
+            _refuse_large_box(box, (H, W), cfg.max_box_fraction)
+        window = _crop_window(img, box, cfg.context_fraction)
+        seeds = self._seeds(window, points, labels, depth, from_box)
+        gc, bgd_model, fgd_model = self._cut(window.crop, seeds.gc)
+        fg = self._foreground(gc, window, seeds, from_box, (H, W))
+        area = int(fg.sum())
+        if area < cfg.min_area_px:
+            raise EmptyMaskError(
+                f"GrabCut segmented {area} px inside the prompt (fewer than {cfg.min_area_px}); "
+                "is there an object inside the box? Draw it around the object or add a "
+                "foreground point"
             )
+        score = _colour_confidence(window.crop, fg, bgd_model, fgd_model)
+        mask = np.zeros((H, W), bool)
+        cx0, cy0, cx1, cy1 = window.bounds
+        mask[cy0:cy1, cx0:cx1] = fg
+        source = "grabcut+depth" if depth is not None else "grabcut"
+        return Mask(mask=mask, score=score, source=source)
 
-        # Crop with context: GrabCut's background model comes from the margin.
-        mx = round(cfg.context_fraction * (x1 - x0)) + 2
-        my = round(cfg.context_fraction * (y1 - y0)) + 2
-        cx0, cy0 = max(0, x0 - mx), max(0, y0 - my)
-        cx1, cy1 = min(W, x1 + mx), min(H, y1 + my)
-        crop: NDArray[np.uint8] = np.ascontiguousarray(img[cy0:cy1, cx0:cx1, ::-1])  # BGR
+    def _seeds(
+        self,
+        window: _Window,
+        points: NDArray[np.float64],
+        labels: NDArray[np.int64],
+        depth: NDArray[np.float64] | None,
+        from_box: bool,
+    ) -> _Seeds:
+        """GrabCut's initial labels of the crop: the box probably foreground, the margin
+        background, the prompt points' disks definite, depth edges probably background."""
+        import cv2
+
+        cfg = self.config
+        crop = window.crop
+        cx0, cy0, cx1, cy1 = window.bounds
+        bx0, by0, bx1, by1 = window.box_crop
         h, w = crop.shape[:2]
         gc = np.full((h, w), cv2.GC_BGD, np.uint8)
-        gc[y0 - cy0 : y1 - cy0, x0 - cx0 : x1 - cx0] = cv2.GC_PR_FGD
+        gc[by0:by1, bx0:bx1] = cv2.GC_PR_FGD
         inbox = gc == cv2.GC_PR_FGD
         fg_seeds = np.zeros((h, w), bool)
         bg_seeds = np.zeros((h, w), bool)
@@ -175,6 +186,17 @@ class GrabCutSegmenter:
         gc[bg_seeds] = cv2.GC_BGD
         if w < 2 or h < 2 or not np.any((gc == cv2.GC_PR_FGD) | (gc == cv2.GC_FGD)):
             raise EmptyMaskError("the prompt box is too small to segment")
+        return _Seeds(gc, fg_seeds, edges)
+
+    def _cut(
+        self, crop: NDArray[np.uint8], gc: NDArray[np.uint8]
+    ) -> tuple[NDArray[np.uint8], NDArray[np.float64], NDArray[np.float64]]:
+        """GrabCut's labels of the crop (cut at a reduced resolution when it is large) and its
+        background / foreground colour models."""
+        import cv2
+
+        cfg = self.config
+        h, w = crop.shape[:2]
         bgd_model = np.zeros((1, 65), np.float64)
         fgd_model = np.zeros((1, 65), np.float64)
         shrink = min(1.0, float(np.sqrt(cfg.max_pixels / float(h * w))))
@@ -214,17 +236,30 @@ class GrabCutSegmenter:
             gc_cut = cv2.resize(gc_cut, (w, h), interpolation=cv2.INTER_NEAREST)
             # Outside the box stays background at full resolution as well.
             gc_cut[gc == cv2.GC_BGD] = cv2.GC_BGD
-        gc = np.asarray(gc_cut, dtype=np.uint8)
+        return np.asarray(gc_cut, dtype=np.uint8), bgd_model, fgd_model
+
+    def _foreground(
+        self,
+        gc: NDArray[np.uint8],
+        window: _Window,
+        seeds: _Seeds,
+        from_box: bool,
+        image_hw: tuple[int, int],
+    ) -> NDArray[np.bool_]:
+        """The cut's foreground in the crop: off depth edges, the part under the prompt, grown
+        to a tight box, holes filled; a point's segment that is a surface going on is refused."""
+        import cv2
+
+        cfg = self.config
         fg = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
-        if edges is not None:
-            fg &= ~edges
-        box_crop = (x0 - cx0, y0 - cy0, x1 - cx0, y1 - cy0)
-        fg = _keep_prompted_component(fg, fg_seeds, box_crop)
+        if seeds.edges is not None:
+            fg &= ~seeds.edges
+        fg = _keep_prompted_component(fg, seeds.fg_seeds, window.box_crop)
         if from_box and cfg.tight_box and cfg.tight_rounds > 0 and fg.any():
-            fg = _tighten(crop, fg, box_crop, edges, cfg)
+            fg = _tighten(window.crop, fg, window.box_crop, seeds.edges, cfg)
         if not from_box and fg.any():
-            _refuse_surface(fg, box_crop, (H, W), (cx0, cy0))
-            if fg.sum() <= 2 * fg_seeds.sum():
+            _refuse_surface(fg, window.box_crop, image_hw, window.bounds[:2])
+            if fg.sum() <= 2 * seeds.fg_seeds.sum():
                 raise EmptyMaskError(
                     f"the segment under the prompt point is no larger than the click itself "
                     f"({int(fg.sum())} px): its colour is the surroundings' (a surface that goes "
@@ -233,18 +268,7 @@ class GrabCutSegmenter:
         if cfg.fill_holes and fg.any():
             # Enclosed holes (a label, a highlight, a depth edge inside the object) are the object.
             fg = ndimage.binary_fill_holes(fg)
-        area = int(fg.sum())
-        if area < cfg.min_area_px:
-            raise EmptyMaskError(
-                f"GrabCut segmented {area} px inside the prompt (fewer than {cfg.min_area_px}); "
-                "is there an object inside the box? Draw it around the object or add a "
-                "foreground point"
-            )
-        score = _colour_confidence(crop, fg, bgd_model, fgd_model)
-        mask = np.zeros((H, W), bool)
-        mask[cy0:cy1, cx0:cx1] = fg
-        source = "grabcut+depth" if depth is not None else "grabcut"
-        return Mask(mask=mask, score=score, source=source)
+        return fg
 
     def _box(
         self,
@@ -278,6 +302,72 @@ class GrabCutSegmenter:
         if x1 - x0 < 3 or y1 - y0 < 3:
             raise EmptyMaskError(f"the prompt box [{x0}, {y0}, {x1}, {y1}] is under 3 px wide")
         return x0, y0, x1, y1
+
+
+@dataclass(frozen=True)
+class _Window:
+    """The crop GrabCut works on (BGR), its bounds ``(cx0, cy0, cx1, cy1)`` in the image and
+    the prompt box in crop pixels."""
+
+    crop: NDArray[np.uint8]
+    bounds: tuple[int, int, int, int]
+    box_crop: tuple[int, int, int, int]
+
+
+@dataclass(frozen=True)
+class _Seeds:
+    """GrabCut's initial labels of the crop, the foreground points' disks, the depth edges."""
+
+    gc: NDArray[np.uint8]
+    fg_seeds: NDArray[np.bool_]
+    edges: NDArray[np.bool_] | None
+
+
+def _check_prompts(
+    prompts: Prompts, depth: NDArray[np.floating[Any]] | None, image_hw: tuple[int, int]
+) -> tuple[NDArray[np.float64] | None, NDArray[np.float64], NDArray[np.int64]]:
+    """The depth (float64) and the prompt points and labels, checked against the image."""
+    H, W = image_hw
+    if prompts.empty:
+        raise InvalidPromptError("grabcut needs a box or point prompt; got no prompts")
+    if depth is not None:
+        depth = np.asarray(depth, dtype=np.float64)
+        if depth.shape != (H, W):
+            raise ValueError(f"depth shape {depth.shape} does not match the image {(H, W)}")
+    points = np.asarray(prompts.points, dtype=np.float64).reshape(-1, 2)
+    labels = np.asarray(prompts.point_labels, dtype=np.int64).reshape(-1)
+    if labels.size != len(points):
+        raise InvalidPromptError(f"{len(points)} prompt points but {labels.size} point labels")
+    return depth, points, labels
+
+
+def _refuse_large_box(
+    box: tuple[int, int, int, int], image_hw: tuple[int, int], max_box_fraction: float
+) -> None:
+    """Refuse a prompt box that leaves too little of the image outside it for the background."""
+    x0, y0, x1, y1 = box
+    H, W = image_hw
+    if (x1 - x0) * (y1 - y0) > max_box_fraction * H * W:
+        raise InvalidPromptError(
+            f"the prompt box [{x0}, {y0}, {x1}, {y1}] covers "
+            f"{(x1 - x0) * (y1 - y0) / (H * W):.0%} of the {W}x{H} image: nothing is left "
+            "outside it to model the background from; draw the box around the object"
+        )
+
+
+def _crop_window(
+    img: NDArray[np.uint8], box: tuple[int, int, int, int], context_fraction: float
+) -> _Window:
+    """The box with a margin of context: GrabCut's background model comes from the margin."""
+    H, W = img.shape[:2]
+    x0, y0, x1, y1 = box
+    mx = round(context_fraction * (x1 - x0)) + 2
+    my = round(context_fraction * (y1 - y0)) + 2
+    cx0, cy0 = max(0, x0 - mx), max(0, y0 - my)
+    cx1, cy1 = min(W, x1 + mx), min(H, y1 + my)
+    crop: NDArray[np.uint8] = np.ascontiguousarray(img[cy0:cy1, cx0:cx1, ::-1])  # BGR
+    box_crop = (x0 - cx0, y0 - cy0, x1 - cx0, y1 - cy0)
+    return _Window(crop, (cx0, cy0, cx1, cy1), box_crop)
 
 
 def depth_edges(

@@ -61,7 +61,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -81,6 +81,9 @@ from graspview.perception.pose_refinement import (
     PoseRefiner,
 )
 from graspview.pointcloud.unproject import point_map
+
+if TYPE_CHECKING:
+    from graspview.perception._mvs_pairs import RectifiedPair
 
 # StereoSGBM's aggregation modes by config name: 5 directions, 8 directions ("hh", full
 # Hirschmueller), 4 directions, OpenCV's 3-way variant.
@@ -347,6 +350,79 @@ def pair_geometry(
     return parallax, overlap
 
 
+# ------------------------------------------------------------------------------ stereo's steps
+
+
+@dataclass(frozen=True)
+class _Frames:
+    """The images as stereo sees them: sizes (input, output grid, matching), grey images at the
+    grid and at the matching resolution, and the grid's pixel centres in matching pixels."""
+
+    input_hw: tuple[int, int]
+    grid_hw: tuple[int, int]
+    match_hw: tuple[int, int]
+    grey: list[NDArray[np.float32]]
+    grey_match: list[NDArray[np.float32]]
+    grid_uv: tuple[NDArray[np.float32], NDArray[np.float32]]
+
+
+@dataclass(frozen=True)
+class _Cameras:
+    """The cameras stereo matches with: intrinsics at the grid and the matching resolution, the
+    poses (corrected when refinement applied), and every pair's parallax and overlap."""
+
+    K: NDArray[np.float64]
+    K_match: NDArray[np.float64]
+    T_base_cam: NDArray[np.float64]
+    T_cam_base: NDArray[np.float64]
+    parallax: NDArray[np.float64]
+    overlap: NDArray[np.float64]
+    refinement: PoseRefinement | None
+
+
+@dataclass(frozen=True)
+class _ViewMatch:
+    """One view's pair depths (one per chosen neighbour), the widest disparity search, the depth
+    range searched, its textured pixels, and why it failed before fusion (``None``: it did not)."""
+
+    estimates: list[NDArray[np.float32]]
+    neighbours: tuple[int, ...]
+    disparities: int
+    depth_range: tuple[float, float]
+    textured: NDArray[np.bool_]
+    failure: tuple[MVSStatus, str] | None
+
+
+def _model_frame(
+    depth: NDArray[np.float32],
+    confidence: NDArray[np.float32],
+    cameras: _Cameras,
+    frames: _Frames,
+) -> Reconstruction:
+    """The reconstruction in the first camera's frame (metres): poses, points and depth."""
+    S = len(depth)
+    T_cam_model = cameras.T_cam_base @ cameras.T_base_cam[0]  # model = first camera: T_cams_cam0
+    T_cam_model[0] = np.eye(4)
+    points = np.zeros((S, *frames.grid_hw, 3), dtype=np.float32)
+    for s in range(S):
+        pts_cam = point_map(depth[s], cameras.K[s])  # NaN where no depth
+        T_model_cam = inv_pose(T_cam_model[s])
+        points[s] = np.where(
+            depth[s][..., None] > 0, pts_cam @ T_model_cam[:3, :3].T + T_model_cam[:3, 3], 0.0
+        )
+    return Reconstruction(
+        depth=depth,
+        confidence=confidence,
+        points_model=points,
+        T_cam_model=T_cam_model,
+        K=cameras.K,
+        grid_hw=frames.grid_hw,
+        input_hw=frames.input_hw,
+        is_metric=True,
+        source="mvs",
+    ).validate()
+
+
 # ---------------------------------------------------------------------------------------- backend
 
 
@@ -456,19 +532,25 @@ class MVSGeometry:
     ) -> MVSResult:
         """Depth, confidence and points of every view, with a status per view (never raises for
         bad geometry: a failed view has zero confidence and says why)."""
-        import cv2
-
-        from graspview.perception import _mvs_kernels as kernels
-        from graspview.perception._mvs_pairs import local_normalise, pair_depth, rectify_pair
-
         t0 = time.perf_counter()
-        cfg = self.config
         K_in, T_given, depth_range = self._check_inputs(images, hints)
-        S = len(images)
+        frames = self._frames(images)
+        cameras = self._cameras(images, frames, K_in, T_given, depth_range)
+        views = [self._match_view(r, frames, cameras, depth_range) for r in range(len(images))]
+        depth, support = self._fuse_views(views, frames.grid_hw)
+        depth, confidence = self._confirm(depth, support, views, cameras)
+        reports = self._reports(views, confidence)
+        reconstruction = _model_frame(depth, confidence, cameras, frames)
+        return MVSResult(reconstruction, reports, time.perf_counter() - t0, cameras.refinement)
+
+    def _frames(self, images: Sequence[NDArray[np.uint8]]) -> _Frames:
+        """Grey images at the output grid and at the matching resolution (locally normalised)."""
+        from graspview.perception._mvs_pairs import local_normalise
+
+        cfg = self.config
         input_hw = (int(images[0].shape[0]), int(images[0].shape[1]))
         grid_hw = grid_hw_for(input_hw, cfg.grid_width)
         match_hw = grid_hw_for(input_hw, max(cfg.match_width, grid_hw[1]))
-        K = np.stack([scale_intrinsics(K_in[s], input_hw, grid_hw) for s in range(S)])
         grey = [_grey(np.asarray(im), grid_hw) for im in images]
         grey_match = [_grey(np.asarray(im), match_hw) for im in images]
         if cfg.normalise_sigma > 0:
@@ -480,7 +562,22 @@ class MVSGeometry:
         gu, gv = np.meshgrid((np.arange(grid_hw[1]) + 0.5) * sx - 0.5,
                              (np.arange(grid_hw[0]) + 0.5) * sy - 0.5)  # fmt: skip
         grid_uv = (gu.astype(np.float32), gv.astype(np.float32))
+        return _Frames(input_hw, grid_hw, match_hw, grey, grey_match, grid_uv)
 
+    def _cameras(
+        self,
+        images: Sequence[NDArray[np.uint8]],
+        frames: _Frames,
+        K_in: NDArray[np.float64],
+        T_given: NDArray[np.float64],
+        depth_range: tuple[float, float],
+    ) -> _Cameras:
+        """The usable pairs of views, the poses corrected from their matches, and the cameras at
+        the grid and the matching resolution."""
+        cfg = self.config
+        S = len(images)
+        input_hw, grid_hw = frames.input_hw, frames.grid_hw
+        K = np.stack([scale_intrinsics(K_in[s], input_hw, grid_hw) for s in range(S)])
         parallax, overlap = self._pairs(K, T_given, grid_hw, depth_range)
         usable = (parallax >= cfg.min_parallax_px) & (overlap >= cfg.min_overlap)
         pairs = [(a, b) for a in range(S) for b in range(a + 1, S) if usable[a, b] or usable[b, a]]
@@ -493,118 +590,162 @@ class MVSGeometry:
             T_base_cam = refinement.T_base_cam
             K_in = refinement.K
             K = np.stack([scale_intrinsics(K_in[s], input_hw, grid_hw) for s in range(S)])
-        K_match = np.stack([scale_intrinsics(K_in[s], input_hw, match_hw) for s in range(S)])
-        T_cam_base = inv_pose(T_base_cam)
+        K_match = np.stack([scale_intrinsics(K_in[s], input_hw, frames.match_hw) for s in range(S)])
+        return _Cameras(K, K_match, T_base_cam, inv_pose(T_base_cam), parallax, overlap, refinement)
 
-        mode = getattr(cv2, _SGBM_MODES[cfg.sgbm_mode])
-        estimates: list[list[NDArray[np.float32]]] = []
-        neighbours: list[tuple[int, ...]] = []
-        disparities: list[int] = []
-        ranges: list[tuple[float, float]] = []
-        textured: list[NDArray[np.bool_]] = []
-        early: list[tuple[MVSStatus, str] | None] = []
-        for r in range(S):
-            view_range = self._view_range(refinement, r, depth_range)
-            ranges.append(view_range)
-            candidates, failure = self._neighbours(r, parallax, overlap)
-            mean_r = _box(grey[r], cfg.window)
-            var_r = np.maximum(_box(grey[r] * grey[r], cfg.window) - mean_r * mean_r, 0.0)
-            textured.append(var_r >= cfg.min_texture_std**2)
-            estimates.append([])
-            if failure is None and float(textured[r].mean()) < cfg.min_confident_fraction:
-                failure = (
-                    MVSStatus.LOW_TEXTURE,
-                    f"{100 * float(textured[r].mean()):.1f}% of pixels have texture (grey-level "
-                    f"std >= {cfg.min_texture_std:g} over {cfg.window}x{cfg.window})",
-                )
-            chosen: list[int] = []
-            searched = 0
-            refused: list[str] = []
-            static = np.zeros(grid_hw, dtype=np.int32)
-            for n in candidates if failure is None else ():
-                if len(chosen) == cfg.max_neighbours:
-                    break
-                T_n_r = T_cam_base[n] @ T_base_cam[r]
-                pair, why = rectify_pair(
-                    K_match[r], K_match[n], T_n_r, (match_hw[1], match_hw[0]), view_range,
-                    max_tilt_deg=cfg.max_tilt_deg, max_disparities=cfg.max_disparities,
-                )  # fmt: skip
-                if pair is None:
-                    refused.append(f"view {n}: {why}")
-                    continue
-                chosen.append(n)
-                searched = max(searched, pair.num_disparities)
-                static += _static(grey[r], grey[n], mean_r, var_r, cfg)
-                key = self._pair_key(
-                    grey_match[r], grey_match[n], K_match[r], K_match[n], T_n_r,
-                    extra=(view_range, grid_hw),
-                )  # fmt: skip
-                z = self._cache.get(key)
-                if z is None:
-                    z = pair_depth(
-                        grey_match[r], grey_match[n], pair, grid_uv,
-                        block=cfg.sgbm_block, p1=cfg.sgbm_p1, p2=cfg.sgbm_p2,
-                        uniqueness=cfg.sgbm_uniqueness, speckle_px=cfg.sgbm_speckle_px,
-                        mode=mode,
-                        refine_window=cfg.refine_window,
-                        normalised=cfg.normalise_sigma > 0,
-                    )  # fmt: skip
-                    self._cache[key] = z
-                    while len(self._cache) > self.cache_size:
-                        self._cache.popitem(last=False)
-                else:
-                    self._cache.move_to_end(key)
-                if cfg.verify_zncc > 0:
-                    z = z.copy()
-                    z[_mismatched(grey[r], grey[n], z, K[r], K[n], T_n_r, mean_r, var_r, cfg)] = 0
-                estimates[r].append(z)
-            if failure is None and not chosen:
-                failure = (MVSStatus.NO_OVERLAP, "no pair can be rectified: " + "; ".join(refused))
-            if chosen:
-                # Content that matches at the same pixel in every neighbour rides with the camera.
-                riding = static >= len(chosen)
-                for z in estimates[r]:
-                    z[riding] = 0.0
-            neighbours.append(tuple(chosen))
-            disparities.append(searched)
-            early.append(failure)
+    def _match_view(
+        self, r: int, frames: _Frames, cameras: _Cameras, depth_range: tuple[float, float]
+    ) -> _ViewMatch:
+        """Depth estimates of view ``r`` from each neighbour it can be rectified with, or why
+        it has none."""
+        from graspview.perception._mvs_pairs import rectify_pair
 
-        # Fuse each view's pairs: estimates within consistency_rel of their median agree.
+        cfg = self.config
+        grey, match_hw = frames.grey, frames.match_hw
+        view_range = self._view_range(cameras.refinement, r, depth_range)
+        candidates, failure = self._neighbours(r, cameras.parallax, cameras.overlap)
+        mean_r = _box(grey[r], cfg.window)
+        var_r = np.maximum(_box(grey[r] * grey[r], cfg.window) - mean_r * mean_r, 0.0)
+        textured = var_r >= cfg.min_texture_std**2
+        estimates: list[NDArray[np.float32]] = []
+        if failure is None and float(textured.mean()) < cfg.min_confident_fraction:
+            failure = (
+                MVSStatus.LOW_TEXTURE,
+                f"{100 * float(textured.mean()):.1f}% of pixels have texture (grey-level "
+                f"std >= {cfg.min_texture_std:g} over {cfg.window}x{cfg.window})",
+            )
+        chosen: list[int] = []
+        searched = 0
+        refused: list[str] = []
+        static = np.zeros(frames.grid_hw, dtype=np.int32)
+        for n in candidates if failure is None else ():
+            if len(chosen) == cfg.max_neighbours:
+                break
+            T_n_r = cameras.T_cam_base[n] @ cameras.T_base_cam[r]
+            pair, why = rectify_pair(
+                cameras.K_match[r], cameras.K_match[n], T_n_r, (match_hw[1], match_hw[0]),
+                view_range, max_tilt_deg=cfg.max_tilt_deg, max_disparities=cfg.max_disparities,
+            )  # fmt: skip
+            if pair is None:
+                refused.append(f"view {n}: {why}")
+                continue
+            chosen.append(n)
+            searched = max(searched, pair.num_disparities)
+            static += _static(grey[r], grey[n], mean_r, var_r, cfg)
+            z = self._pair_depth(r, n, pair, T_n_r, view_range, frames, cameras)
+            if cfg.verify_zncc > 0:
+                z = z.copy()
+                K = cameras.K
+                z[_mismatched(grey[r], grey[n], z, K[r], K[n], T_n_r, mean_r, var_r, cfg)] = 0
+            estimates.append(z)
+        if failure is None and not chosen:
+            failure = (MVSStatus.NO_OVERLAP, "no pair can be rectified: " + "; ".join(refused))
+        if chosen:
+            # Content that matches at the same pixel in every neighbour rides with the camera.
+            riding = static >= len(chosen)
+            for z in estimates:
+                z[riding] = 0.0
+        return _ViewMatch(estimates, tuple(chosen), searched, view_range, textured, failure)
+
+    def _pair_depth(
+        self,
+        r: int,
+        n: int,
+        pair: RectifiedPair,
+        T_n_r: NDArray[np.float64],
+        view_range: tuple[float, float],
+        frames: _Frames,
+        cameras: _Cameras,
+    ) -> NDArray[np.float32]:
+        """Depth of view ``r`` matched against neighbour ``n`` on the grid, from the cache when
+        the pair's inputs are unchanged."""
+        import cv2
+
+        from graspview.perception._mvs_pairs import pair_depth
+
+        cfg = self.config
+        grey_match, K_match = frames.grey_match, cameras.K_match
+        key = self._pair_key(
+            grey_match[r], grey_match[n], K_match[r], K_match[n], T_n_r,
+            extra=(view_range, frames.grid_hw),
+        )  # fmt: skip
+        z = self._cache.get(key)
+        if z is None:
+            z = pair_depth(
+                grey_match[r], grey_match[n], pair, frames.grid_uv,
+                block=cfg.sgbm_block, p1=cfg.sgbm_p1, p2=cfg.sgbm_p2,
+                uniqueness=cfg.sgbm_uniqueness, speckle_px=cfg.sgbm_speckle_px,
+                mode=getattr(cv2, _SGBM_MODES[cfg.sgbm_mode]),
+                refine_window=cfg.refine_window,
+                normalised=cfg.normalise_sigma > 0,
+            )  # fmt: skip
+            self._cache[key] = z
+            while len(self._cache) > self.cache_size:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(key)
+        return z
+
+    def _fuse_views(
+        self, views: Sequence[_ViewMatch], grid_hw: tuple[int, int]
+    ) -> tuple[NDArray[np.float32], NDArray[np.int32]]:
+        """Each view's depth fused from its pairs, and how many pairs agree with it."""
+        S = len(views)
         depth = np.zeros((S, *grid_hw), dtype=np.float32)
         support = np.zeros((S, *grid_hw), dtype=np.int32)
-        for r in range(S):
-            if early[r] is not None or not estimates[r]:
+        for r, view in enumerate(views):
+            if view.failure is not None or not view.estimates:
                 continue
-            Z = np.stack(estimates[r])
-            valid = Z > 0
-            # Median of the valid estimates (invalid ones sorted to the end as +inf).
-            count = valid.sum(axis=0)
-            ranked = np.sort(np.where(valid, Z, np.inf), axis=0)
-            lo = np.take_along_axis(ranked, np.maximum(count - 1, 0)[None] // 2, axis=0)[0]
-            hi = np.take_along_axis(ranked, (count // 2)[None], axis=0)[0]
-            med = np.where(count > 0, 0.5 * (lo + hi), 0.0)
-            agree = valid & (np.abs(Z - med) <= cfg.consistency_rel * med)
-            n_agree = agree.sum(axis=0)
-            fused = np.where(n_agree > 0, (Z * agree).sum(axis=0) / np.maximum(n_agree, 1), 0.0)
-            # Two pairs that disagree with no third to decide: neither is trusted.
-            split = (valid.sum(axis=0) >= 2) & (n_agree < 2)
-            fused[split] = 0.0
-            n_agree[split] = 0
-            if cfg.max_fill_px > 0:
-                # Too far from any texture for aggregation to be constrained by it.
-                flat = np.ascontiguousarray((~textured[r]).astype(np.uint8))
-                far = cv2.distanceTransform(flat, cv2.DIST_L2, 3) > cfg.max_fill_px
-                fused[far] = 0.0
-                n_agree[far] = 0
-            depth[r] = fused
-            support[r] = n_agree
+            depth[r], support[r] = self._fuse_pairs(view)
+        return depth, support
 
-        # Forward-backward geometric consistency against every neighbour that has depth.
+    def _fuse_pairs(self, view: _ViewMatch) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """One view's pairs fused: estimates within consistency_rel of their median agree."""
+        import cv2
+
+        cfg = self.config
+        Z = np.stack(view.estimates)
+        valid = Z > 0
+        # Median of the valid estimates (invalid ones sorted to the end as +inf).
+        count = valid.sum(axis=0)
+        ranked = np.sort(np.where(valid, Z, np.inf), axis=0)
+        lo = np.take_along_axis(ranked, np.maximum(count - 1, 0)[None] // 2, axis=0)[0]
+        hi = np.take_along_axis(ranked, (count // 2)[None], axis=0)[0]
+        med = np.where(count > 0, 0.5 * (lo + hi), 0.0)
+        agree = valid & (np.abs(Z - med) <= cfg.consistency_rel * med)
+        n_agree = agree.sum(axis=0)
+        fused = np.where(n_agree > 0, (Z * agree).sum(axis=0) / np.maximum(n_agree, 1), 0.0)
+        # Two pairs that disagree with no third to decide: neither is trusted.
+        split = (valid.sum(axis=0) >= 2) & (n_agree < 2)
+        fused[split] = 0.0
+        n_agree[split] = 0
+        if cfg.max_fill_px > 0:
+            # Too far from any texture for aggregation to be constrained by it.
+            flat = np.ascontiguousarray((~view.textured).astype(np.uint8))
+            far = cv2.distanceTransform(flat, cv2.DIST_L2, 3) > cfg.max_fill_px
+            fused[far] = 0.0
+            n_agree[far] = 0
+        return fused, n_agree
+
+    def _confirm(
+        self,
+        depth: NDArray[np.float32],
+        support: NDArray[np.int32],
+        views: Sequence[_ViewMatch],
+        cameras: _Cameras,
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """Depth and confidence that pass the forward-backward geometric check against every
+        neighbour with depth, less edge bands and speckles."""
+        from graspview.perception import _mvs_kernels as kernels
+
+        cfg = self.config
+        S = len(views)
+        K, T_base_cam, T_cam_base = cameras.K, cameras.T_base_cam, cameras.T_cam_base
         for r in range(S):
-            if early[r] is not None:
+            if views[r].failure is not None:
                 continue
-            for n in neighbours[r]:
-                if early[n] is not None:
+            for n in views[r].neighbours:
+                if views[n].failure is not None:
                     continue
                 support[r] += kernels.consistency(
                     depth[r], depth[n], K[r], K[n], T_cam_base[n] @ T_base_cam[r],
@@ -624,11 +765,17 @@ class MVSGeometry:
                                      cfg.speckle_max_diff_rel)  # fmt: skip
                 confidence[r][speckles] = 0.0
         depth = np.where(confidence > 0, depth, 0.0).astype(np.float32)
+        return depth, confidence
 
+    def _reports(
+        self, views: Sequence[_ViewMatch], confidence: NDArray[np.float32]
+    ) -> tuple[MVSViewReport, ...]:
+        """The status of every view: its early failure, too little confident depth, or ok."""
+        cfg = self.config
         reports = []
-        for r in range(S):
+        for r, view in enumerate(views):
             frac = float((confidence[r] > 0).mean())
-            failed = early[r]
+            failed = view.failure
             if failed is not None:
                 status, detail = failed
             elif frac < cfg.min_confident_fraction:
@@ -642,36 +789,15 @@ class MVSGeometry:
             reports.append(
                 MVSViewReport(
                     status,
-                    neighbours[r],
-                    disparities[r],
-                    float(textured[r].mean()),
+                    view.neighbours,
+                    view.disparities,
+                    float(view.textured.mean()),
                     frac,
                     detail,
-                    ranges[r],
+                    view.depth_range,
                 )
             )
-
-        T_cam_model = T_cam_base @ T_base_cam[0]  # model = first camera: T_cams_cam0
-        T_cam_model[0] = np.eye(4)
-        points = np.zeros((S, *grid_hw, 3), dtype=np.float32)
-        for s in range(S):
-            pts_cam = point_map(depth[s], K[s])  # NaN where no depth
-            T_model_cam = inv_pose(T_cam_model[s])
-            points[s] = np.where(
-                depth[s][..., None] > 0, pts_cam @ T_model_cam[:3, :3].T + T_model_cam[:3, 3], 0.0
-            )
-        reconstruction = Reconstruction(
-            depth=depth,
-            confidence=confidence,
-            points_model=points,
-            T_cam_model=T_cam_model,
-            K=K,
-            grid_hw=grid_hw,
-            input_hw=input_hw,
-            is_metric=True,
-            source="mvs",
-        ).validate()
-        return MVSResult(reconstruction, tuple(reports), time.perf_counter() - t0, refinement)
+        return tuple(reports)
 
     def _neighbours(
         self, r: int, parallax: NDArray[np.float64], overlap: NDArray[np.float64]

@@ -38,11 +38,15 @@ import hashlib
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from graspview.geometry.se3 import inv_pose, rotation_angle
+
+if TYPE_CHECKING:
+    from graspview.geometry.bundle import BundleResult
 
 FloatArray = NDArray[np.float64]
 
@@ -264,61 +268,59 @@ class PoseRefiner:
     ) -> PoseRefinement:
         """Refined poses of ``images`` (K and T_base_cam per image, input pixels) from matches
         between ``pairs`` of views; view 0 stays where it is."""
-        from graspview.alignment import fit_scale
-        from graspview.geometry.bundle import bundle_adjust, reprojection_errors, triangulate_tracks
-
         cfg = self.config
         S = len(images)
         K = np.asarray(K, np.float64)
         T_in = np.asarray(T_base_cam, np.float64)
-        zeros = np.zeros(S)
-
-        def unchanged(reason: str, tracks: int = 0, obs: int = 0, before: float = np.nan,
-                      depth_range_m: FloatArray | None = None) -> PoseRefinement:  # fmt: skip
-            return PoseRefinement(
-                T_in.copy(), False, reason, tracks, obs, before, before, zeros.copy(),
-                zeros.copy(), np.zeros((S, 2)) if depth_range_m is None else depth_range_m,
-                K.copy(), 1.0,
-            )  # fmt: skip
-
         if not cfg.enabled:
-            return unchanged("pose refinement is off")
+            return _unchanged(T_in, K, "pose refinement is off")
         if S < 2 or not pairs:
-            return unchanged("no pair of views to match")
+            return _unchanged(T_in, K, "no pair of views to match")
         feats = [self._detect(np.asarray(im)) for im in images]
+        matched = self._chain_tracks(images, feats, K, T_in, pairs, depth_range)
+        if matched.count < cfg.min_tracks:
+            return _unchanged(
+                T_in, K, f"only {matched.count} matched tracks (needs {cfg.min_tracks})",
+                matched.count,
+            )  # fmt: skip
+        tracks, X, err = _consistent_tracks(K, T_in, matched, cfg.prior_px)
+        n_tracks, n_obs = tracks.count, len(tracks.v)
+        if n_tracks < cfg.min_tracks:
+            return _unchanged(T_in, K, f"only {n_tracks} consistent tracks (needs "
+                              f"{cfg.min_tracks})", n_tracks, n_obs)  # fmt: skip
+        before = float(np.median(err))
+        if before <= cfg.accept_px:
+            good = err <= 2.0 * cfg.ransac_px
+            ranges = _depth_ranges(K, T_in, X, tracks.v, tracks.p, good, S)
+            return _unchanged(
+                T_in, K, f"the given poses explain the matches (median {before:.2f} px)",
+                n_tracks, n_obs, before, ranges,
+            )  # fmt: skip
+        return self._adjust(K, T_in, X, tracks, before)
+
+    def _chain_tracks(
+        self,
+        images: Sequence[NDArray[np.uint8]],
+        feats: list[tuple[FloatArray, NDArray[np.float32]]],
+        K: FloatArray,
+        T_in: FloatArray,
+        pairs: Sequence[tuple[int, int]],
+        depth_range: tuple[float, float],
+    ) -> _Tracks:
+        """The pairs' matches chained into tracks (union-find); a track seen twice in one view is
+        dropped."""
         parent: dict[tuple[int, int], tuple[int, int]] = {}
-
-        def find(x: tuple[int, int]) -> tuple[int, int]:
-            root = x
-            while parent.get(root, root) != root:
-                root = parent[root]
-            while parent.get(x, x) != root:
-                parent[x], x = root, parent[x]
-            return root
-
         for a, b in pairs:
-            key = hashlib.sha1(repr((cfg, depth_range)).encode())
-            for arr in (images[a], images[b], K[a], K[b], T_in[a], T_in[b]):
-                key.update(np.ascontiguousarray(arr).data)
-            digest = key.digest()
-            cached = self._matches.get(digest)
-            if cached is None:
-                cached = self._match(a, b, feats, K, T_in, depth_range)
-                self._matches[digest] = cached
-                while len(self._matches) > self.cache_size:
-                    self._matches.popitem(last=False)
-            else:
-                self._matches.move_to_end(digest)
-            ia, ib = cached
+            ia, ib = self._pair_matches(a, b, images, feats, K, T_in, depth_range)
             for i, j in zip(ia.tolist(), ib.tolist()):
                 parent.setdefault((a, i), (a, i))
                 parent.setdefault((b, j), (b, j))
-                ra, rb = find((a, i)), find((b, j))
+                ra, rb = _find(parent, (a, i)), _find(parent, (b, j))
                 if ra != rb:
                     parent[ra] = rb
         groups: dict[tuple[int, int], list[tuple[int, int]]] = {}
         for node in list(parent):
-            groups.setdefault(find(node), []).append(node)
+            groups.setdefault(_find(parent, node), []).append(node)
         obs_v: list[int] = []
         obs_p: list[int] = []
         obs_uv: list[FloatArray] = []
@@ -332,32 +334,80 @@ class PoseRefiner:
                 obs_p.append(n_tracks)
                 obs_uv.append(feats[v][0][k])
             n_tracks += 1
-        if n_tracks < cfg.min_tracks:
-            return unchanged(f"only {n_tracks} matched tracks (needs {cfg.min_tracks})", n_tracks)
         v_arr = np.asarray(obs_v, np.int64)
         p_arr = np.asarray(obs_p, np.int64)
         uv_arr = np.asarray(obs_uv, np.float64)
-        X = triangulate_tracks(K, T_in, v_arr, p_arr, uv_arr, n_tracks)
-        err = reprojection_errors(K, T_in, X, v_arr, p_arr, uv_arr)
-        # Tracks the robot's poses cannot bring within the prior's reach are wrong matches.
-        bad = np.zeros(n_tracks, bool)
-        np.logical_or.at(bad, p_arr, ~(err <= cfg.prior_px))
-        keep = ~bad[p_arr]
-        renumber = -np.ones(n_tracks, np.int64)
-        renumber[~bad] = np.arange(int((~bad).sum()))
-        v_arr, p_arr, uv_arr = v_arr[keep], renumber[p_arr[keep]], uv_arr[keep]
-        X, err = X[~bad], err[keep]
-        n_tracks = len(X)
-        if n_tracks < cfg.min_tracks:
-            return unchanged(f"only {n_tracks} consistent tracks (needs {cfg.min_tracks})",
-                             n_tracks, len(v_arr))  # fmt: skip
-        before = float(np.median(err))
-        if before <= cfg.accept_px:
-            ranges = _depth_ranges(K, T_in, X, v_arr, p_arr, err <= 2.0 * cfg.ransac_px, S)
-            return unchanged(
-                f"the given poses explain the matches (median {before:.2f} px)",
-                n_tracks, len(v_arr), before, ranges,
-            )  # fmt: skip
+        return _Tracks(v_arr, p_arr, uv_arr, n_tracks)
+
+    def _pair_matches(
+        self,
+        a: int,
+        b: int,
+        images: Sequence[NDArray[np.uint8]],
+        feats: list[tuple[FloatArray, NDArray[np.float32]]],
+        K: FloatArray,
+        T_in: FloatArray,
+        depth_range: tuple[float, float],
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """The matches of pair ``(a, b)``, from the cache when its inputs are unchanged."""
+        key = hashlib.sha1(repr((self.config, depth_range)).encode())
+        for arr in (images[a], images[b], K[a], K[b], T_in[a], T_in[b]):
+            key.update(np.ascontiguousarray(arr).data)
+        digest = key.digest()
+        cached = self._matches.get(digest)
+        if cached is None:
+            cached = self._match(a, b, feats, K, T_in, depth_range)
+            self._matches[digest] = cached
+            while len(self._matches) > self.cache_size:
+                self._matches.popitem(last=False)
+        else:
+            self._matches.move_to_end(digest)
+        return cached
+
+    def _adjust(
+        self, K: FloatArray, T_in: FloatArray, X: FloatArray, tracks: _Tracks, before: float
+    ) -> PoseRefinement:
+        """Bundle adjustment kept at the robot's metric scale; the given poses stay when it does
+        not lower the reprojection error or corrects more than the limits allow."""
+        from graspview.geometry.bundle import reprojection_errors
+
+        cfg = self.config
+        S = len(T_in)
+        v_arr, p_arr, uv_arr = tracks.v, tracks.p, tracks.uv
+        result = self._bundle_adjust(K, T_in, X, tracks)
+        K_out = result.K
+        focal_scale = float(K_out[0, 0, 0] / K[0, 0, 0])
+        T_out, X = _keep_metric_scale(T_in, result)
+        err_after = reprojection_errors(K_out, T_out, X, v_arr, p_arr, uv_arr)
+        after = float(np.median(err_after))
+        rot = np.degrees(rotation_angle(T_in[:, :3, :3], T_out[:, :3, :3]))
+        shift = np.linalg.norm(T_out[:, :3, 3] - T_in[:, :3, 3], axis=1)
+        ranges = _depth_ranges(K_out, T_out, X, v_arr, p_arr, err_after <= 2.0 * cfg.ransac_px,
+                               S)  # fmt: skip
+        refused = self._refusal(before, after, rot, shift, focal_scale)
+        if refused is not None:
+            return _unchanged(T_in, K, refused, tracks.count, len(v_arr), before, ranges)
+        focal = "" if cfg.sigma_focal is None else (
+            f", focal length {100 * (focal_scale - 1):+.2f}%"
+        )  # fmt: skip
+        return PoseRefinement(
+            T_out, True,
+            f"poses corrected from {tracks.count} tracks: median reprojection error {before:.2f} "
+            f"-> {after:.2f} px, largest correction {rot.max():.2f} deg / "
+            f"{1000 * shift.max():.1f} mm" + focal,
+            tracks.count, len(v_arr), before, after, rot, shift, ranges, K_out,
+            float(focal_scale),
+        )  # fmt: skip
+
+    def _bundle_adjust(
+        self, K: FloatArray, T_in: FloatArray, X: FloatArray, tracks: _Tracks
+    ) -> BundleResult:
+        """Every camera but the first, and the focal length, adjusted with the robot poses as a
+        prior (and, with ``weak_mode_tol``, the weakly determined corrections held)."""
+        from graspview.geometry.bundle import bundle_adjust
+
+        cfg = self.config
+        v_arr, p_arr, uv_arr = tracks.v, tracks.p, tracks.uv
         result = bundle_adjust(
             K, T_in, X, v_arr, p_arr, uv_arr,
             sigma_centre_m=cfg.sigma_centre_m,
@@ -378,54 +428,109 @@ class PoseRefiner:
                     sigma_focal=cfg.sigma_focal,
                     extra_prior=prior,
                 )  # fmt: skip
-        T_out = result.T_base_cam
-        K_out = result.K
-        focal_scale = float(K_out[0, 0, 0] / K[0, 0, 0])
-        # Metric scale: the kinematic fit (the paper's online alignment) must give lambda = 1.
-        T_cam_model = inv_pose(T_out) @ T_out[0]
-        fit = fit_scale(T_in, T_cam_model)
-        T_cam0_cam = inv_pose(T_out[0]) @ T_out
-        T_cam0_cam[:, :3, 3] *= fit.scale
-        T_out = T_out[0] @ T_cam0_cam
-        T_ba0 = result.T_base_cam[0]  # the points are in the adjustment's frame
-        X_cam0 = (result.points_base - T_ba0[:3, 3]) @ T_ba0[:3, :3]
-        X = (fit.scale * X_cam0) @ T_out[0][:3, :3].T + T_out[0][:3, 3]
-        err_after = reprojection_errors(K_out, T_out, X, v_arr, p_arr, uv_arr)
-        after = float(np.median(err_after))
-        rot = np.degrees(rotation_angle(T_in[:, :3, :3], T_out[:, :3, :3]))
-        shift = np.linalg.norm(T_out[:, :3, 3] - T_in[:, :3, 3], axis=1)
-        ranges = _depth_ranges(K_out, T_out, X, v_arr, p_arr, err_after <= 2.0 * cfg.ransac_px,
-                               S)  # fmt: skip
+        return result
+
+    def _refusal(
+        self,
+        before: float,
+        after: float,
+        rot: FloatArray,
+        shift: FloatArray,
+        focal_scale: float,
+    ) -> str | None:
+        """Why an adjustment is refused (no gain, a correction beyond the limits), or ``None``."""
+        cfg = self.config
         if not after < before:
-            return unchanged(
-                f"adjustment did not reduce the reprojection error ({before:.2f} px)",
-                n_tracks, len(v_arr), before, ranges,
-            )  # fmt: skip
+            return f"adjustment did not reduce the reprojection error ({before:.2f} px)"
         if rot.max() > cfg.max_rotation_deg or shift.max() > cfg.max_centre_m:
             worst = int(np.argmax(rot / cfg.max_rotation_deg + shift / cfg.max_centre_m))
-            return unchanged(
+            return (
                 f"the correction of view {worst} ({rot[worst]:.1f} deg, "
                 f"{1000 * shift[worst]:.0f} mm) exceeds the limits ({cfg.max_rotation_deg:g} "
-                f"deg, {1000 * cfg.max_centre_m:.0f} mm): poses or matches are wrong",
-                n_tracks, len(v_arr), before, ranges,
-            )  # fmt: skip
+                f"deg, {1000 * cfg.max_centre_m:.0f} mm): poses or matches are wrong"
+            )
         if abs(focal_scale - 1.0) > cfg.max_focal_change:
-            return unchanged(
+            return (
                 f"the focal length would change by {100 * (focal_scale - 1):+.1f}% (at most "
-                f"{100 * cfg.max_focal_change:g}%): matches or intrinsics are wrong",
-                n_tracks, len(v_arr), before, ranges,
-            )  # fmt: skip
-        focal = "" if cfg.sigma_focal is None else (
-            f", focal length {100 * (focal_scale - 1):+.2f}%"
-        )  # fmt: skip
-        return PoseRefinement(
-            T_out, True,
-            f"poses corrected from {n_tracks} tracks: median reprojection error {before:.2f} -> "
-            f"{after:.2f} px, largest correction {rot.max():.2f} deg / {1000 * shift.max():.1f} mm"
-            + focal,
-            n_tracks, len(v_arr), before, after, rot, shift, ranges, K_out,
-            float(focal_scale),
-        )  # fmt: skip
+                f"{100 * cfg.max_focal_change:g}%): matches or intrinsics are wrong"
+            )
+        return None
+
+
+@dataclass(frozen=True)
+class _Tracks:
+    """Matched points as observations: the view ``v``, track ``p`` and pixel ``uv`` of each;
+    ``count`` tracks."""
+
+    v: NDArray[np.int64]
+    p: NDArray[np.int64]
+    uv: FloatArray
+    count: int
+
+
+def _unchanged(
+    T_in: FloatArray,
+    K: FloatArray,
+    reason: str,
+    tracks: int = 0,
+    obs: int = 0,
+    before: float = np.nan,
+    depth_range_m: FloatArray | None = None,
+) -> PoseRefinement:
+    """The given poses and intrinsics, kept, and why."""
+    S = len(T_in)
+    return PoseRefinement(
+        T_in.copy(), False, reason, tracks, obs, before, before, np.zeros(S), np.zeros(S),
+        np.zeros((S, 2)) if depth_range_m is None else depth_range_m, K.copy(), 1.0,
+    )  # fmt: skip
+
+
+def _find(parent: dict[tuple[int, int], tuple[int, int]], x: tuple[int, int]) -> tuple[int, int]:
+    """The root of ``x``'s set in the union-find forest ``parent`` (compressing the path)."""
+    root = x
+    while parent.get(root, root) != root:
+        root = parent[root]
+    while parent.get(x, x) != root:
+        parent[x], x = root, parent[x]
+    return root
+
+
+def _consistent_tracks(
+    K: FloatArray, T_in: FloatArray, tracks: _Tracks, prior_px: float
+) -> tuple[_Tracks, FloatArray, FloatArray]:
+    """The tracks triangulated with the robot's poses, less those the poses cannot bring within
+    ``prior_px``; their points and reprojection errors."""
+    from graspview.geometry.bundle import reprojection_errors, triangulate_tracks
+
+    v_arr, p_arr, uv_arr, n_tracks = tracks.v, tracks.p, tracks.uv, tracks.count
+    X = triangulate_tracks(K, T_in, v_arr, p_arr, uv_arr, n_tracks)
+    err = reprojection_errors(K, T_in, X, v_arr, p_arr, uv_arr)
+    # Tracks the robot's poses cannot bring within the prior's reach are wrong matches.
+    bad = np.zeros(n_tracks, bool)
+    np.logical_or.at(bad, p_arr, ~(err <= prior_px))
+    keep = ~bad[p_arr]
+    renumber = -np.ones(n_tracks, np.int64)
+    renumber[~bad] = np.arange(int((~bad).sum()))
+    v_arr, p_arr, uv_arr = v_arr[keep], renumber[p_arr[keep]], uv_arr[keep]
+    X, err = X[~bad], err[keep]
+    return _Tracks(v_arr, p_arr, uv_arr, len(X)), X, err
+
+
+def _keep_metric_scale(T_in: FloatArray, result: BundleResult) -> tuple[FloatArray, FloatArray]:
+    """The adjusted poses and points with the relative translations scaled so that the kinematic
+    fit (the paper's online alignment) gives exactly lambda = 1."""
+    from graspview.alignment import fit_scale
+
+    T_out = result.T_base_cam
+    T_cam_model = inv_pose(T_out) @ T_out[0]
+    fit = fit_scale(T_in, T_cam_model)
+    T_cam0_cam = inv_pose(T_out[0]) @ T_out
+    T_cam0_cam[:, :3, 3] *= fit.scale
+    T_out = T_out[0] @ T_cam0_cam
+    T_ba0 = result.T_base_cam[0]  # the points are in the adjustment's frame
+    X_cam0 = (result.points_base - T_ba0[:3, 3]) @ T_ba0[:3, :3]
+    X = (fit.scale * X_cam0) @ T_out[0][:3, :3].T + T_out[0][:3, 3]
+    return T_out, X
 
 
 def _weak_mode_prior(information: FloatArray, cfg: PoseRefinementConfig) -> FloatArray | None:
