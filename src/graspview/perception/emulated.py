@@ -338,17 +338,53 @@ class EmulatedGeometry:
     ) -> EmulatedResult:
         """Emulated reconstruction of ``images`` plus the scale and poses it was made from."""
         truth, K_in, T_base_cam = self._check_inputs(images, hints)
-        noise = self.noise
         S = len(images)
         input_hw = (int(images[0].shape[0]), int(images[0].shape[1]))
         checksum = 0
         for gt in truth:
             checksum = zlib.crc32(np.ascontiguousarray(gt.depth).data, checksum)
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, checksum]))
+        grids = self._grid_truth(truth, K_in, input_hw)
+        scale = _normalisation_distance(grids, T_base_cam)
+        T_cam_model_true, T_cam_model = self._model_poses(rng, T_base_cam, scale)
 
+        grid_hw = grids.grid_hw
+        depth_out = np.empty((S, *grid_hw), dtype=np.float32)
+        conf_out = np.empty((S, *grid_hw), dtype=np.float32)
+        points_out = np.empty((S, *grid_hw, 3), dtype=np.float32)
+        for s in range(S):
+            z, conf = self._view_depth(
+                rng, grids.depths[s] / scale, grids.valids[s], grids.transparent[s]
+            )
+            depth_out[s] = z
+            conf_out[s] = conf
+            pts_cam = _unproject_grid(z, grids.K[s])
+            T_model_cam = inv_pose(T_cam_model[s])
+            points_out[s] = pts_cam @ T_model_cam[:3, :3].T + T_model_cam[:3, 3]
+
+        reconstruction = Reconstruction(
+            depth=depth_out,
+            confidence=conf_out,
+            points_model=points_out,
+            T_cam_model=T_cam_model,
+            K=grids.K,
+            grid_hw=grid_hw,
+            input_hw=input_hw,
+            is_metric=False,
+            source="emulated",
+        ).validate()
+        return EmulatedResult(reconstruction, float(scale), T_cam_model_true)
+
+    def _grid_truth(
+        self,
+        truth: tuple[GroundTruth, ...],
+        K_in: NDArray[np.float64],
+        input_hw: tuple[int, int],
+    ) -> _GridTruth:
+        """Each view's true depth, valid and transparent pixels on the model's grid."""
         depths, valids, transparent, K_grid_all = [], [], [], []
         grid_hw = vggt_grid_hw(input_hw)
-        for s in range(S):
+        for s in range(len(truth)):
             sampling = vggt_grid_sampling(input_hw, K_in[s])
             K_grid, grid_hw = sampling.K_grid, sampling.grid_hw
             z = sampling.depth(truth[s].depth)
@@ -360,21 +396,15 @@ class EmulatedGeometry:
             ids = [i for i, n in enumerate(names) if n in self.transparent_names]
             transparent.append(np.isin(seg, ids) if ids else np.zeros(seg.shape, dtype=bool))
             K_grid_all.append(K_grid)
-        K_grid_arr = np.stack(K_grid_all)
+        return _GridTruth(depths, valids, transparent, np.stack(K_grid_all), grid_hw)
 
-        # VGGT's normalisation: mean distance of all valid points, in the first camera's frame.
-        T_cam0_base = inv_pose(T_base_cam[0])
-        total, count = 0.0, 0
-        for s in range(S):
-            pts_cam = _unproject_grid(depths[s], K_grid_arr[s])[valids[s]]
-            T_cam0_cams = T_cam0_base @ T_base_cam[s]
-            pts0 = pts_cam @ T_cam0_cams[:3, :3].T + T_cam0_cams[:3, 3]
-            total += float(np.linalg.norm(pts0, axis=1).sum())
-            count += int(pts0.shape[0])
-        if count == 0:
-            raise ValueError("the true depth has no valid pixel in any view")
-        scale = total / count
-
+    def _model_poses(
+        self, rng: np.random.Generator, T_base_cam: NDArray[np.float64], scale: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The cameras in model units: error-free, and as the emulated model predicts them (the
+        first at the identity, the others with noisy rotation and centre)."""
+        noise = self.noise
+        S = len(T_base_cam)
         T_cam_model_true = np.empty((S, 4, 4))
         T_cam_model = np.empty((S, 4, 4))
         for s in range(S):
@@ -391,30 +421,7 @@ class EmulatedGeometry:
             )
             centre = centre * (1.0 + rng.normal(0.0, noise.translation_length_rel))
             T_cam_model[s] = inv_pose(make_pose(R, centre))
-
-        depth_out = np.empty((S, *grid_hw), dtype=np.float32)
-        conf_out = np.empty((S, *grid_hw), dtype=np.float32)
-        points_out = np.empty((S, *grid_hw, 3), dtype=np.float32)
-        for s in range(S):
-            z, conf = self._view_depth(rng, depths[s] / scale, valids[s], transparent[s])
-            depth_out[s] = z
-            conf_out[s] = conf
-            pts_cam = _unproject_grid(z, K_grid_arr[s])
-            T_model_cam = inv_pose(T_cam_model[s])
-            points_out[s] = pts_cam @ T_model_cam[:3, :3].T + T_model_cam[:3, 3]
-
-        reconstruction = Reconstruction(
-            depth=depth_out,
-            confidence=conf_out,
-            points_model=points_out,
-            T_cam_model=T_cam_model,
-            K=K_grid_arr,
-            grid_hw=grid_hw,
-            input_hw=input_hw,
-            is_metric=False,
-            source="emulated",
-        ).validate()
-        return EmulatedResult(reconstruction, float(scale), T_cam_model_true)
+        return T_cam_model_true, T_cam_model
 
     def _view_depth(
         self,
@@ -458,6 +465,33 @@ class EmulatedGeometry:
         z = z * np.clip(1.0 + rel, 0.5, 1.5)
         conf = np.where(valid, conf, CONF_MIN)
         return z, conf
+
+
+@dataclass(frozen=True)
+class _GridTruth:
+    """The true depth (0 where none), its valid pixels and the transparent objects' pixels of
+    every view on the model's grid, with the grid's intrinsics (S, 3, 3) and size."""
+
+    depths: list[NDArray[np.float64]]
+    valids: list[NDArray[np.bool_]]
+    transparent: list[NDArray[np.bool_]]
+    K: NDArray[np.float64]
+    grid_hw: tuple[int, int]
+
+
+def _normalisation_distance(grids: _GridTruth, T_base_cam: NDArray[np.float64]) -> float:
+    """VGGT's normalisation: mean distance of all valid points, in the first camera's frame."""
+    T_cam0_base = inv_pose(T_base_cam[0])
+    total, count = 0.0, 0
+    for s in range(len(T_base_cam)):
+        pts_cam = _unproject_grid(grids.depths[s], grids.K[s])[grids.valids[s]]
+        T_cam0_cams = T_cam0_base @ T_base_cam[s]
+        pts0 = pts_cam @ T_cam0_cams[:3, :3].T + T_cam0_cams[:3, 3]
+        total += float(np.linalg.norm(pts0, axis=1).sum())
+        count += int(pts0.shape[0])
+    if count == 0:
+        raise ValueError("the true depth has no valid pixel in any view")
+    return total / count
 
 
 def _unproject_grid(depth: NDArray[np.float64], K: NDArray[np.float64]) -> NDArray[np.float64]:

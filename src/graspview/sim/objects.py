@@ -889,8 +889,36 @@ def add_object(
     texture (None: the nominal colour and a texture fixed by the name). ``textured=False`` gives
     flat colours only.
     """
-    import mujoco
+    os, pos = _checked_placement(spec, placement)
+    colour_word, colour = pick_colour(placement.kind, rng)
+    # Without an rng the texture is still reproducible: seeded by a stable hash of the name
+    # (Python's str hash is salted per process).
+    tex_rng = rng if rng is not None else np.random.default_rng(zlib.crc32(placement.name.encode()))
+    name = placement.name
 
+    body = spec.worldbody.add_body(name=name, pos=pos.tolist())
+    body.quat = [np.cos(placement.yaw / 2), 0.0, 0.0, np.sin(placement.yaw / 2)]
+    body.add_freejoint(name=f"{name}/free")
+    for part in os.visuals:
+        rgb = colour if part.recolour else part.rgb
+        _add_visual(spec, body, os, part, name, rgb, tex_rng, textured)
+    _add_collisions(spec, body, os, name)
+    return ObjectInfo(
+        kind=os.kind,
+        name=name,
+        mass_kg=os.mass_kg,
+        size_m=os.size_m,
+        is_target=os.is_target,
+        transparent=os.transparent,
+        colour=colour_word,
+    )
+
+
+def _checked_placement(
+    spec: mujoco.MjSpec, placement: ObjectPlacement
+) -> tuple[ObjectSpec, FloatArray]:
+    """The catalogue entry of the placement's kind and its position, once the placement is valid
+    (a known kind, a new name without '/', a finite pose)."""
     os = object_spec(placement.kind)  # raises ValueError for unknown kinds
     if not placement.name or "/" in placement.name:
         raise ValueError(f"object name must be non-empty and contain no '/': {placement.name!r}")
@@ -901,55 +929,65 @@ def add_object(
         raise ValueError(
             f"invalid placement of {placement.name!r}: {placement.position}, yaw {placement.yaw}"
         )
-    colour_word, colour = pick_colour(placement.kind, rng)
-    # Without an rng the texture is still reproducible: seeded by a stable hash of the name
-    # (Python's str hash is salted per process).
-    tex_rng = rng if rng is not None else np.random.default_rng(zlib.crc32(placement.name.encode()))
-    name = placement.name
+    return os, pos
 
-    body = spec.worldbody.add_body(name=name, pos=pos.tolist())
-    body.quat = [np.cos(placement.yaw / 2), 0.0, 0.0, np.sin(placement.yaw / 2)]
-    body.add_freejoint(name=f"{name}/free")
 
-    for part in os.visuals:
-        rgb = colour if part.recolour else part.rgb
-        mat = spec.add_material(name=f"{name}/{part.name}")
-        if textured and part.alpha >= 1.0:
-            from graspview.sim.textures import cube_texture
+def _add_visual(
+    spec: mujoco.MjSpec,
+    body: mujoco.MjsBody,
+    os: ObjectSpec,
+    part: VisualPart,
+    name: str,
+    rgb: tuple[float, float, float],
+    tex_rng: np.random.Generator,
+    textured: bool,
+) -> None:
+    """One visual part: its material (a cube texture drawn from ``tex_rng`` when textured and
+    opaque, else a flat colour) and a contact-free, massless geom."""
+    import mujoco
 
-            img = cube_texture(part.texture_style, rgb, tex_rng, TEXTURE_SIZE)
-            tex = spec.add_texture(
-                name=f"{name}/{part.name}",
-                type=mujoco.mjtTexture.mjTEXTURE_CUBE,
-                width=img.shape[1],
-                height=img.shape[0],
-                nchannel=3,
-            )
-            tex.data = img.tobytes()
-            mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
-            mat.rgba = [1.0, 1.0, 1.0, 1.0]
-        else:
-            mat.rgba = [*rgb, part.alpha]
-        mat.specular = 0.5 if os.transparent else 0.2
-        geom = body.add_geom(
+    mat = spec.add_material(name=f"{name}/{part.name}")
+    if textured and part.alpha >= 1.0:
+        from graspview.sim.textures import cube_texture
+
+        img = cube_texture(part.texture_style, rgb, tex_rng, TEXTURE_SIZE)
+        tex = spec.add_texture(
             name=f"{name}/{part.name}",
-            material=mat.name,
-            group=GROUP_TRANSPARENT if part.alpha < 1.0 else GROUP_OBJECT,
-            contype=0,
-            conaffinity=0,
-            density=0.0,
-            mass=0.0,
+            type=mujoco.mjtTexture.mjTEXTURE_CUBE,
+            width=img.shape[1],
+            height=img.shape[0],
+            nchannel=3,
         )
-        if part.box:
-            lo, hi = part.mesh.bounds
-            geom.type = mujoco.mjtGeom.mjGEOM_BOX
-            geom.size = ((hi - lo) / 2).tolist()
-            geom.pos = ((hi + lo) / 2).tolist()
-        else:
-            mesh_name = f"{os.kind}/{part.name}"
-            _add_mesh_asset(spec, mesh_name, part.mesh)
-            geom.type = mujoco.mjtGeom.mjGEOM_MESH
-            geom.meshname = mesh_name
+        tex.data = img.tobytes()
+        mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
+        mat.rgba = [1.0, 1.0, 1.0, 1.0]
+    else:
+        mat.rgba = [*rgb, part.alpha]
+    mat.specular = 0.5 if os.transparent else 0.2
+    geom = body.add_geom(
+        name=f"{name}/{part.name}",
+        material=mat.name,
+        group=GROUP_TRANSPARENT if part.alpha < 1.0 else GROUP_OBJECT,
+        contype=0,
+        conaffinity=0,
+        density=0.0,
+        mass=0.0,
+    )
+    if part.box:
+        lo, hi = part.mesh.bounds
+        geom.type = mujoco.mjtGeom.mjGEOM_BOX
+        geom.size = ((hi - lo) / 2).tolist()
+        geom.pos = ((hi + lo) / 2).tolist()
+    else:
+        mesh_name = f"{os.kind}/{part.name}"
+        _add_mesh_asset(spec, mesh_name, part.mesh)
+        geom.type = mujoco.mjtGeom.mjGEOM_MESH
+        geom.meshname = mesh_name
+
+
+def _add_collisions(spec: mujoco.MjSpec, body: mujoco.MjsBody, os: ObjectSpec, name: str) -> None:
+    """The collision geoms, which carry the whole mass (shared out by volume)."""
+    import mujoco
 
     volumes = np.array([_collision_volume(c) for c in os.collisions])
     masses = os.mass_kg * volumes / volumes.sum()
@@ -983,12 +1021,3 @@ def add_object(
             g.size = list(part.size) + [0.0] * (3 - len(part.size))
             g.pos = list(part.pos)
             g.quat = list(part.quat)
-    return ObjectInfo(
-        kind=os.kind,
-        name=name,
-        mass_kg=os.mass_kg,
-        size_m=os.size_m,
-        is_target=os.is_target,
-        transparent=os.transparent,
-        colour=colour_word,
-    )
