@@ -169,7 +169,9 @@ def test_a_crashed_round_fails_the_command(tmp_path, monkeypatch) -> None:
         record["crashed_rounds"] = 1
         return record
 
-    code = BC.bench_clear_command(
+    from graspview.commands.bench import bench_clear_command
+
+    code = bench_clear_command(
         layouts=("packed",), objects=3, trials=1, methods=("rgbd",), planners=("antipodal",),
         out=tmp_path, progress=False, quiet=True, episode_fn=crashing,
     )  # fmt: skip
@@ -180,7 +182,7 @@ def test_a_crashed_round_fails_the_command(tmp_path, monkeypatch) -> None:
 
 
 def test_bench_command_runs_clear_through_the_generic_path(tmp_path) -> None:
-    from graspview.bench.cli_impl import bench_command
+    from graspview.commands.bench import bench_command
 
     assert bench_command("clear", trials=2, out=tmp_path, progress=False, quiet=True,
                          episode_fn=_fake_run) == 0  # fmt: skip

@@ -48,7 +48,7 @@ def test_real_rgbd_cells_through_runner_and_report(tmp_path, monkeypatch) -> Non
 @pytest.mark.slow
 def test_alignment_protocol_end_to_end(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("MUJOCO_GL", "egl")
-    from graspview.bench.cli_impl import bench_command
+    from graspview.commands.bench import bench_command
 
     assert bench_command("alignment", trials=2, workers=1, out=tmp_path, progress=False) == 0
     rows = read_rows(tmp_path / EPISODES_FILE)

@@ -10,13 +10,9 @@ from pathlib import Path
 import pytest
 
 from graspview.bench import protocols as P
-from graspview.bench.report import (
-    paired_difference_interval,
-    report_protocol,
-    summarize,
-    wilson_interval,
-)
+from graspview.bench.report import report_protocol, summarize
 from graspview.bench.runner import EPISODES_FILE, ResumeMismatchError, read_rows, run_tasks
+from graspview.bench.stats import paired_difference_interval, wilson_interval
 from graspview.demo import DemoOptions
 
 

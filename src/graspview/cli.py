@@ -773,7 +773,7 @@ def _protocol_command(protocol: str, summary: str) -> None:
             typer.Option(help="Run only the cells whose id contains this (repeatable)."),
         ] = None,
     ) -> None:
-        from graspview.bench.cli_impl import bench_command
+        from graspview.commands.bench import bench_command
 
         overrides: dict[str, object] = {}
         if fusion is not None:
@@ -849,8 +849,8 @@ def bench_clear(
     """Clutter removal as VGN and GIGA report it: GSR and DR per method x planner x layout, with
     GIGA's published numbers beside ours. Writes episodes.jsonl (one row per run), summary.json,
     metrics.json and tables.md."""
-    from graspview.bench.clear import bench_clear_command
     from graspview.clear import ClearInputError
+    from graspview.commands.bench import bench_clear_command
 
     overrides: dict[str, object] = {}
     if geometry_noise is not None:

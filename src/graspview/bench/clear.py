@@ -36,14 +36,14 @@ import functools
 import json
 import math
 import statistics
-import time
 from collections import Counter, defaultdict
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from graspview.bench.protocols import EpisodeTask, derive_seed
+from graspview.bench.episode_task import EpisodeTask, derive_seed
+from graspview.bench.stats import finite_json, paired_difference_interval, wilson_interval
 from graspview.clear import GRASPABLE, UNMOVED_ATTEMPTS, ClearOptions, options_key, run_clear
 from graspview.demo import DemoOptions
 
@@ -254,8 +254,6 @@ def group_runs(rows: Sequence[dict[str, Any]]) -> dict[tuple[str, str, str, int]
 
 def cell_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """One ``summary.json`` cell (see the module docstring)."""
-    from graspview.bench.report import wilson_interval
-
     used = [r["result"] for r in rows if _counted(r)]
     attempts = sum(int(r.get("attempts") or 0) for r in used)
     successes = sum(int(r.get("successes") or 0) for r in used)
@@ -423,8 +421,6 @@ def _md(header: list[str], body: list[list[str]]) -> list[str]:
 
 def tables_md(rows: Sequence[dict[str, Any]]) -> str:
     """``tables.md`` of the clear protocol."""
-    from graspview.bench.report import paired_difference_interval
-
     groups = group_runs(rows)
     cells = {k: cell_summary(g) for k, g in groups.items()}
     metrics = {k: cell_metrics(g) for k, g in groups.items()}
@@ -581,7 +577,6 @@ def _paired(
 
 def report_clear(out: Path, rows: list[dict[str, Any]] | None = None) -> list[Path]:
     """Write summary.json, metrics.json and tables.md of the clear protocol from ``out``'s rows."""
-    from graspview.bench.report import _finite
     from graspview.bench.runner import EPISODES_FILE, read_rows
 
     out = Path(out)
@@ -591,78 +586,7 @@ def report_clear(out: Path, rows: list[dict[str, Any]] | None = None) -> list[Pa
     groups = group_runs(rows)
     summary = {"protocol": PROTOCOL, "cells": [cell_summary(g) for g in groups.values()]}
     metrics = {"protocol": PROTOCOL, "cells": [cell_metrics(g) for g in groups.values()]}
-    (out / "summary.json").write_text(json.dumps(_finite(summary), indent=2))
-    (out / "metrics.json").write_text(json.dumps(_finite(metrics), indent=2))
+    (out / "summary.json").write_text(json.dumps(finite_json(summary), indent=2))
+    (out / "metrics.json").write_text(json.dumps(finite_json(metrics), indent=2))
     (out / "tables.md").write_text(tables_md(rows))
     return [out / "summary.json", out / "metrics.json", out / "tables.md"]
-
-
-# ------------------------------------------------------------------------------------------- CLI
-
-
-def bench_clear_command(
-    *,
-    layouts: Sequence[str] = LAYOUTS,
-    objects: int = DEFAULT_OBJECTS,
-    rounds: int | None = None,
-    trials: int = DEFAULT_TRIALS,
-    workers: int = 1,
-    out: Path = Path("bench-out/clear"),
-    seed: int = 0,
-    methods: Sequence[str] = tuple(METHOD_NAMES),
-    planners: Sequence[str] = PLANNERS,
-    query: str = "everything",
-    overrides: dict[str, Any] | None = None,
-    policy: str = GRASPABLE,
-    engine: str = "local",
-    ray_address: str | None = None,
-    progress: bool = True,
-    quiet: bool = False,
-    episode_fn: Any = None,
-) -> int:
-    """Run the grid, then write its tables; re-running with the same ``out`` resumes. Returns 1
-    when a round crashed (a bug, not a result), else 0."""
-    from rich.console import Console
-
-    from graspview.bench.runner import EPISODES_FILE, read_rows, run_tasks
-    from graspview.clear import ClearInputError
-    from graspview.outputs import check_output_dir
-    from graspview.sim.clutter import check_layout
-
-    console = Console(stderr=True, quiet=quiet)
-    check_output_dir(out)
-    for layout in layouts:
-        try:
-            check_layout(layout)
-        except ValueError as exc:
-            raise ClearInputError(str(exc)) from exc
-    tasks = clear_tasks(
-        trials, base_seed=seed, layouts=layouts, objects=objects, rounds=rounds,
-        methods=methods, planners=planners, query=query, overrides=overrides, policy=policy,
-    )  # fmt: skip
-    out = Path(out)
-    t0 = time.perf_counter()
-    stats = run_tasks(
-        tasks,
-        out,
-        workers=workers,
-        engine=engine,
-        episode_fn=episode_fn or clear_episode_fn(out),
-        progress=progress and not quiet,
-        ray_address=ray_address,
-        description=PROTOCOL,
-    )
-    written = report_clear(out)
-    console.print(
-        f"clear: {stats.ran} runs run, {stats.skipped} resumed, of {stats.total}, in "
-        f"{time.perf_counter() - t0:.0f} s\n" + "\n".join(f"wrote {p}" for p in written)
-    )
-    crashed = [
-        row["key"]
-        for row in read_rows(out / EPISODES_FILE)
-        if (row.get("result") or {}).get("status") == "error"
-    ]
-    if crashed:
-        console.print(f"[red]{len(crashed)} run(s) had crashed rounds[/red], e.g. {crashed[:3]}")
-        return 1
-    return 0

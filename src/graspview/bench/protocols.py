@@ -45,15 +45,12 @@ Choices the paper leaves open, and why:
 
 from __future__ import annotations
 
-import hashlib
 import math
-from dataclasses import dataclass, field, fields, replace
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
+from graspview.bench.episode_task import EpisodeTask, derive_seed
 from graspview.demo import DemoOptions
-
-if TYPE_CHECKING:
-    from graspview.clear import ClearOptions
 
 PROTOCOLS: tuple[str, ...] = (
     "objects", "nbv", "distance", "alignment", "scorers", "ladder", "clear",
@@ -128,27 +125,6 @@ class Cell:
     @property
     def cell_id(self) -> str:
         return ",".join(f"{k}={v}" for k, v in self.factors)
-
-
-@dataclass(frozen=True)
-class EpisodeTask:
-    """One episode to run: the unit the runner schedules, keyed for resumption."""
-
-    key: str
-    protocol: str
-    cell_id: str
-    factors: dict[str, Any]
-    trial: int
-    seed: int
-    options: DemoOptions | ClearOptions  # ClearOptions: a clearing run (the clear protocol)
-    extra: dict[str, Any] = field(default_factory=dict)  # what varied by trial (target, level)
-
-
-def derive_seed(base_seed: int, protocol: str, scene: dict[str, Any], trial: int) -> int:
-    """A stable 31-bit seed from the base seed, protocol, scene factors and trial (no hash())."""
-    text = f"{base_seed}|{protocol}|" + "|".join(f"{k}={scene[k]}" for k in sorted(scene))
-    text += f"|trial={trial}"
-    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "big") & 0x7FFFFFFF
 
 
 def _geometry_factor(geometry: str) -> tuple[tuple[str, Any], ...]:

@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from graspview.bench.protocols import EpisodeTask
+from graspview.bench.episode_task import EpisodeTask
 from graspview.demo import DemoOptions
 from graspview.errors import GraspViewError, OutputError
 
