@@ -7,32 +7,39 @@ import math
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from graspview.bench import protocols as P
-from graspview.bench.report import report_protocol, summarize
+from graspview.bench.report import bench_rows, report_protocol, summarize
 from graspview.bench.runner import EPISODES_FILE, ResumeMismatchError, read_rows, run_tasks
 from graspview.bench.stats import paired_difference_interval, wilson_interval
 from graspview.demo import DemoOptions
+from graspview.episode import EpisodeResult, EpisodeStatus, ViewRecord
 
 
 def fake_episode(options: DemoOptions) -> dict:
-    """Deterministic in the seed; MV succeeds more than SV, so tables have structure."""
+    """Deterministic in the seed; MV succeeds more than SV, so tables have structure. The row's
+    ``result`` has the real record's shape (``EpisodeResult.to_dict``)."""
     p = {"rgbd": 0.3, "sv": 0.5, "mv": 0.8}[options.mode]
     success = (options.seed % 1000) / 1000 < p
-    return {
-        "status": "success" if success else "grasp_failed",
-        "success": success,
-        "reason": "fake",
-        "backends": {"geometry": "fake", "scorer": options.scorer},
-        "nbv_count": options.nbv if options.mode == "mv" else 0,
-        "views": [{"true_visible_fraction": 0.2}, {"true_visible_fraction": 0.7}],
-        "lambda": 1.0 if options.scale == "fixed" else 0.9,
-        "lambda_true": 0.9,
-        "lambda_rel_error": 0.0,
-        "pose_errors": {"rot_deg_median": 1.0, "trans_m_median": 0.01},
-        "timings_ms": {"capture": 10.0, "plan": 5.0, "total": 15.0},
-    }
+    pose = np.eye(4).tolist()
+    return EpisodeResult(
+        status=EpisodeStatus.SUCCESS if success else EpisodeStatus.GRASP_FAILED,
+        reason="fake",
+        query=options.query,
+        mode=options.mode,
+        backends={"geometry": "fake", "scorer": options.scorer},
+        nbv_count=options.nbv if options.mode == "mv" else 0,
+        views=(
+            ViewRecord(0, "initial", pose, true_visible_fraction=0.2),
+            ViewRecord(1, "nbv", pose, true_visible_fraction=0.7),
+        ),
+        scale=1.0 if options.scale == "fixed" else 0.9,
+        scale_true=0.9,
+        pose_errors={"rot_deg_median": 1.0, "trans_m_median": 0.01},
+        timings_ms={"capture": 10.0, "plan": 5.0, "total": 15.0},
+    ).to_dict()
 
 
 def interrupting_episode(options: DemoOptions) -> dict:
@@ -154,7 +161,7 @@ def test_summary_schema_and_resume(tmp_path) -> None:
     tables = (tmp_path / "tables.md").read_text()
     assert "paper, real robot" in tables and "geometry=fake" in tables
     assert (tmp_path / "nbv.png").stat().st_size > 1000
-    assert summarize("nbv", rows) == summary
+    assert summarize("nbv", bench_rows(rows, "nbv")) == summary
 
 
 def test_resume_refuses_changed_options(tmp_path) -> None:
@@ -175,7 +182,7 @@ def test_harness_failures_are_recorded_not_counted(tmp_path) -> None:
     run_tasks(tasks, tmp_path, episode_fn=broken, progress=False)
     rows = read_rows(tmp_path / EPISODES_FILE)
     assert {r["harness_error"] for r in rows} == {"scene_failed"}
-    summary = summarize("alignment", rows)
+    summary = summarize("alignment", bench_rows(rows, "alignment"))
     assert all(c["n"] == 0 and math.isnan(c["success_rate"]) for c in summary["cells"])
 
 

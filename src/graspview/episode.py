@@ -49,12 +49,35 @@ class CandidateRecord:
     score: float = math.nan
     true_visible_fraction: float | None = None
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> CandidateRecord:
+        """The record from its ``to_dict`` form (a null score, written for NaN, is NaN again)."""
+        return cls(
+            T_base_cam=d["T_base_cam"],
+            feasible=bool(d["feasible"]),
+            reason=str(d["reason"]),
+            s_vis=_float(d.get("s_vis")),
+            s_grasp=_float(d.get("s_grasp")),
+            s_occl=_float(d.get("s_occl")),
+            score=_float(d.get("score")),
+            true_visible_fraction=d.get("true_visible_fraction"),
+        )
+
 
 @dataclass(frozen=True)
 class NBVStep:
     step: int
     candidates: tuple[CandidateRecord, ...]
     chosen: int | None  # index into candidates, None when nothing was feasible
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> NBVStep:
+        """The step from its ``to_dict`` form."""
+        return cls(
+            step=int(d["step"]),
+            candidates=tuple(CandidateRecord.from_dict(c) for c in d.get("candidates") or ()),
+            chosen=d.get("chosen"),
+        )
 
 
 @dataclass(frozen=True)
@@ -67,6 +90,18 @@ class ViewRecord:
     true_visible_fraction: float | None = None
     mask_area_px: int | None = None
     regrasp_score: float | None = None  # S' used to choose the grasp view
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ViewRecord:
+        """The view from its ``to_dict`` form."""
+        return cls(
+            index=int(d["index"]),
+            role=str(d["role"]),
+            T_base_cam=d["T_base_cam"],
+            true_visible_fraction=d.get("true_visible_fraction"),
+            mask_area_px=d.get("mask_area_px"),
+            regrasp_score=d.get("regrasp_score"),
+        )
 
 
 @dataclass(frozen=True)
@@ -82,6 +117,19 @@ class AttemptRecord:
     T_base_tcp: list[list[float]]
     status: str  # ok, ik_failed, collision, empty_grasp, slipped, ...
     reason: str
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> AttemptRecord:
+        """The attempt from its ``to_dict`` form (a null score or width, written for NaN, is NaN
+        again)."""
+        return cls(
+            rank=int(d["rank"]),
+            score=_float(d.get("score")),
+            width_m=_float(d.get("width_m")),
+            T_base_tcp=d["T_base_tcp"],
+            status=str(d["status"]),
+            reason=str(d["reason"]),
+        )
 
 
 @dataclass(frozen=True)
@@ -156,6 +204,39 @@ class EpisodeResult:
             }
         )
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EpisodeResult:
+        """The record back from :meth:`to_dict`'s dict (``result.json``, a bench row's
+        ``result``): ``from_dict(r.to_dict()).to_dict() == r.to_dict()``.
+
+        The derived keys (``success``, ``lambda_rel_error``) are recomputed from the fields, not
+        read. Keys that older records lack take the field's default.
+        """
+        grasp = d.get("chosen_grasp")
+        return cls(
+            status=EpisodeStatus(d["status"]),
+            reason=str(d["reason"]),
+            query=str(d["query"]),
+            mode=str(d["mode"]),
+            backends=dict(d["backends"]),
+            nbv_count=int(d.get("nbv_count") or 0),
+            views=tuple(ViewRecord.from_dict(v) for v in d.get("views") or ()),
+            nbv_steps=tuple(NBVStep.from_dict(n) for n in d.get("nbv_steps") or ()),
+            grasp_view=d.get("grasp_view"),
+            scale=d.get("lambda"),
+            scale_source=str(d.get("lambda_source") or ""),
+            scale_true=d.get("lambda_true"),
+            pose_errors=dict(d.get("pose_errors") or {}),
+            fusion=dict(d.get("fusion") or {}),
+            chosen_grasp=None if grasp is None else AttemptRecord.from_dict(grasp),
+            attempts=tuple(AttemptRecord.from_dict(a) for a in d.get("attempts") or ()),
+            object_points=int(d.get("object_points") or 0),
+            timings_ms=dict(d.get("timings_ms") or {}),
+            scene=dict(d.get("scene") or {}),
+            seed=d.get("seed"),
+            score_weights=dict(d.get("score_weights") or {}),
+        )
+
     @property
     def scene_generation_s(self) -> float | None:
         """Seconds the simulator took to generate the scene, before the episode (sim only)."""
@@ -195,6 +276,11 @@ def ordinal(n: int) -> str:
 def ranked_grasp(rank: int) -> str:
     """Plain words for a 0-based grasp rank: 0 -> "the 1st ranked grasp"."""
     return f"the {ordinal(int(rank) + 1)} ranked grasp"
+
+
+def _float(value: Any) -> float:
+    """A float field read back from JSON: null (written for NaN) is NaN."""
+    return math.nan if value is None else float(value)
 
 
 def _jsonable(value: Any) -> Any:

@@ -15,13 +15,15 @@ import json
 import math
 import statistics
 from collections import Counter, defaultdict
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from graspview.bench import protocols as P
 from graspview.bench.runner import EPISODES_FILE, read_rows
 from graspview.bench.stats import finite_json, paired_difference_interval, wilson_interval
+from graspview.episode import EpisodeResult
 
 # The paper's published numbers (Tables I-IV of graspview-paper.tex), success rates in %.
 PAPER_OBJECTS: dict[str, dict[str, tuple[float, ...]]] = {
@@ -59,13 +61,55 @@ SIM_LABEL = "sim (this run)"
 MVS_LABEL = "sim, mvs geometry (posed stereo from RGB, stereo-pair start)"
 
 
-def paired_outcomes(
-    first: list[dict[str, Any]], second: list[dict[str, Any]]
-) -> tuple[int, int, int, int]:
+@dataclass(frozen=True)
+class BenchRow:
+    """One ``episodes.jsonl`` row as the report reads it: the runner's fields and the episode's
+    typed record. ``result`` is None when the harness could not run the episode (the row's
+    ``harness_error``); ``harness_reason`` then says why."""
+
+    protocol: str
+    cell: str
+    factors: dict[str, Any]
+    trial: int
+    wall_s: float
+    result: EpisodeResult | None
+    harness_reason: str = ""
+
+    @classmethod
+    def from_row(cls, row: dict[str, Any]) -> BenchRow:
+        """The typed row of a row written by :func:`graspview.bench.runner.execute_task`."""
+        excluded = bool(row.get("harness_error"))
+        return cls(
+            protocol=str(row.get("protocol")),
+            cell=str(row["cell"]),
+            factors=dict(row["factors"]),
+            trial=int(row["trial"]),
+            wall_s=float(row["wall_s"]),
+            result=None if excluded else EpisodeResult.from_dict(row["result"]),
+            harness_reason=str(row["result"].get("reason", "")) if excluded else "",
+        )
+
+    @property
+    def counted(self) -> bool:
+        """Whether the row counts towards success rates (the harness ran the episode)."""
+        return self.result is not None
+
+
+def bench_rows(rows: Iterable[dict[str, Any]], protocol: str) -> list[BenchRow]:
+    """The typed rows of ``protocol`` among ``episodes.jsonl`` rows, in their order."""
+    return [BenchRow.from_row(r) for r in rows if r.get("protocol") == protocol]
+
+
+def _results(rows: Iterable[BenchRow]) -> list[EpisodeResult]:
+    """The episode records of the counted rows."""
+    return [r.result for r in rows if r.result is not None]
+
+
+def paired_outcomes(first: list[BenchRow], second: list[BenchRow]) -> tuple[int, int, int, int]:
     """Pair two cells' counted rows by trial (the same scene) and count (both, only first, only
     second, neither) successes."""
-    a = {r["trial"]: bool(r["result"].get("success")) for r in first if counted(r)}
-    b = {r["trial"]: bool(r["result"].get("success")) for r in second if counted(r)}
+    a = {r.trial: r.result.success for r in first if r.result is not None}
+    b = {r.trial: r.result.success for r in second if r.result is not None}
     common = sorted(set(a) & set(b))
     both = sum(a[t] and b[t] for t in common)
     only_a = sum(a[t] and not b[t] for t in common)
@@ -76,14 +120,9 @@ def paired_outcomes(
 # --------------------------------------------------------------------------------------- grouping
 
 
-def counted(row: dict[str, Any]) -> bool:
-    """Rows that count towards success rates (the harness ran the episode)."""
-    return not row.get("harness_error")
-
-
-def _factors(row: dict[str, Any]) -> dict[str, Any]:
+def _factors(row: BenchRow) -> dict[str, Any]:
     # "*" marks a factor cycled over trials (the target): it is not a table coordinate.
-    return {k: v for k, v in row["factors"].items() if v != "*"}
+    return {k: v for k, v in row.factors.items() if v != "*"}
 
 
 def _grid_order(protocol: str) -> dict[str, int]:
@@ -94,22 +133,22 @@ def _grid_order(protocol: str) -> dict[str, int]:
     return {cell.cell_id: i for i, cell in enumerate(grid)}
 
 
-def group_rows(protocol: str, rows: Iterable[dict[str, Any]]) -> list[list[dict[str, Any]]]:
+def group_rows(protocol: str, rows: Iterable[BenchRow]) -> list[list[BenchRow]]:
     """Rows of ``protocol`` grouped by cell, in the protocol's grid order."""
-    groups: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    groups: dict[str, list[BenchRow]] = defaultdict(list)
     for row in rows:
-        if row.get("protocol") == protocol:
-            groups[row["cell"]].append(row)
+        if row.protocol == protocol:
+            groups[row.cell].append(row)
     order = _grid_order(protocol)
     keys = sorted(groups, key=lambda c: (order.get(c, len(order)), c))
-    return [sorted(groups[k], key=lambda r: r["trial"]) for k in keys]
+    return [sorted(groups[k], key=lambda r: r.trial) for k in keys]
 
 
-def cell_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+def cell_summary(rows: list[BenchRow]) -> dict[str, Any]:
     """One ``summary.json`` cell: the factors, n, successes, rate and Wilson 95 % interval."""
-    used = [r for r in rows if counted(r)]
-    n = len(used)
-    successes = sum(bool(r["result"].get("success")) for r in used)
+    results = _results(rows)
+    n = len(results)
+    successes = sum(res.success for res in results)
     lo, hi = wilson_interval(successes, n)
     return {
         **_factors(rows[0]),
@@ -120,7 +159,7 @@ def cell_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def summarize(protocol: str, rows: Iterable[dict[str, Any]]) -> dict[str, Any]:
+def summarize(protocol: str, rows: Iterable[BenchRow]) -> dict[str, Any]:
     """The ``summary.json`` object of ``protocol``."""
     return {"protocol": protocol, "cells": [cell_summary(g) for g in group_rows(protocol, rows)]}
 
@@ -129,75 +168,76 @@ def _median(values: list[float]) -> float | None:
     return statistics.median(values) if values else None
 
 
-def revealed_visible_fraction(result: dict[str, Any]) -> float | None:
+def revealed_visible_fraction(result: EpisodeResult) -> float | None:
     """The best true visible fraction over the captured views (how much NBV revealed)."""
     fractions = [
-        v["true_visible_fraction"]
-        for v in result.get("views") or []
-        if v.get("true_visible_fraction") is not None
+        v.true_visible_fraction for v in result.views if v.true_visible_fraction is not None
     ]
     return max(fractions) if fractions else None
 
 
-def backend_labels(rows: Iterable[dict[str, Any]]) -> Counter[str]:
+def initial_visible_fraction(result: EpisodeResult) -> float | None:
+    """The true visible fraction of the first view."""
+    return result.views[0].true_visible_fraction if result.views else None
+
+
+def backend_labels(rows: Iterable[BenchRow]) -> Counter[str]:
     """Distinct backend label sets (``stage=label, ...``) and how many episodes used each."""
     out: Counter[str] = Counter()
-    for row in rows:
-        backends = row["result"].get("backends")
-        if backends:
-            out[", ".join(f"{k}={v}" for k, v in sorted(backends.items()))] += 1
+    for res in _results(rows):
+        if res.backends:
+            out[", ".join(f"{k}={v}" for k, v in sorted(res.backends.items()))] += 1
     return out
 
 
-def cell_metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """What a table shows beyond the success rate, for one cell."""
-    used = [r for r in rows if counted(r)]
-    results = [r["result"] for r in used]
+def _values(results: list[EpisodeResult], get: Callable[[EpisodeResult], Any]) -> list[float]:
+    """``get`` of each record, as floats, leaving out the missing (None or NaN) ones."""
+    out = []
+    for res in results:
+        v = get(res)
+        if v is not None and not (isinstance(v, float) and math.isnan(v)):
+            out.append(float(v))
+    return out
 
-    def values(get: Any) -> list[float]:
-        out = []
-        for res in results:
-            v = get(res)
-            if v is not None and not (isinstance(v, float) and math.isnan(v)):
-                out.append(float(v))
-        return out
 
+def _stage_times(results: list[EpisodeResult]) -> dict[str, list[float]]:
+    """Milliseconds per stage over the records, in the pipeline's stage order."""
     stages: dict[str, list[float]] = {}  # insertion order: the pipeline's stage order
     for res in results:
-        for stage, ms in (res.get("timings_ms") or {}).items():
+        for stage, ms in res.timings_ms.items():
             if ms is not None:
                 stages.setdefault(stage, []).append(float(ms))
         # Scene generation precedes the episode: the scene record's own time, not an episode
         # stage (older rows carried it in timings_ms, read above).
-        generation_s = (res.get("scene") or {}).get("generation_s")
-        if generation_s is not None and "scene_generation" not in (res.get("timings_ms") or {}):
+        generation_s = res.scene.get("generation_s")
+        if generation_s is not None and "scene_generation" not in res.timings_ms:
             stages.setdefault("scene_generation", []).append(1e3 * float(generation_s))
+    return stages
+
+
+def cell_metrics(rows: list[BenchRow]) -> dict[str, Any]:
+    """What a table shows beyond the success rate, for one cell."""
+    used = [r for r in rows if r.counted]
+    results = _results(rows)
+    stages = _stage_times(results)
     return {
         **_factors(rows[0]),
         "n": len(used),
         "excluded": len(rows) - len(used),
-        "excluded_reasons": dict(
-            Counter(r["result"].get("reason", "") for r in rows if not counted(r))
-        ),
-        "statuses": dict(Counter(res.get("status") for res in results)),
-        "lambda_median": _median(values(lambda r: r.get("lambda"))),
-        "lambda_true_median": _median(values(lambda r: r.get("lambda_true"))),
-        "lambda_rel_error_median": _median(values(lambda r: r.get("lambda_rel_error"))),
-        "rot_deg_median": _median(
-            values(lambda r: (r.get("pose_errors") or {}).get("rot_deg_median"))
-        ),
-        "trans_m_median": _median(
-            values(lambda r: (r.get("pose_errors") or {}).get("trans_m_median"))
-        ),
-        "nbv_count_mean": statistics.fmean(values(lambda r: r.get("nbv_count")))
+        "excluded_reasons": dict(Counter(r.harness_reason for r in rows if not r.counted)),
+        "statuses": dict(Counter(res.status.value for res in results)),
+        "lambda_median": _median(_values(results, lambda r: r.scale)),
+        "lambda_true_median": _median(_values(results, lambda r: r.scale_true)),
+        "lambda_rel_error_median": _median(_values(results, lambda r: r.scale_error)),
+        "rot_deg_median": _median(_values(results, lambda r: r.pose_errors.get("rot_deg_median"))),
+        "trans_m_median": _median(_values(results, lambda r: r.pose_errors.get("trans_m_median"))),
+        "nbv_count_mean": statistics.fmean(_values(results, lambda r: r.nbv_count))
         if results
         else None,
-        "revealed_visible_fraction_median": _median(values(revealed_visible_fraction)),
-        "initial_visible_fraction_median": _median(
-            values(lambda r: ((r.get("views") or [{}])[0]).get("true_visible_fraction"))
-        ),
+        "revealed_visible_fraction_median": _median(_values(results, revealed_visible_fraction)),
+        "initial_visible_fraction_median": _median(_values(results, initial_visible_fraction)),
         "timings_ms_median": {k: round(statistics.median(v), 1) for k, v in stages.items()},
-        "wall_s_median": _median([float(r["wall_s"]) for r in used]),
+        "wall_s_median": _median([r.wall_s for r in used]),
         "backends": dict(backend_labels(used)),
     }
 
@@ -239,18 +279,18 @@ def _pooled(cells: list[dict[str, Any]]) -> dict[str, Any] | None:
     return {"n": n, "successes": s, "success_rate": s / n, "ci95": [lo, hi]}
 
 
-def _footer(rows: list[dict[str, Any]], notes: list[str] = ()) -> list[str]:  # type: ignore[assignment]
+def _footer(rows: list[BenchRow], notes: list[str] = ()) -> list[str]:  # type: ignore[assignment]
     lines = [""]
-    excluded = [r for r in rows if not counted(r)]
+    excluded = [r for r in rows if not r.counted]
     lines.append(
-        f"Episodes: {sum(counted(r) for r in rows)} counted"
+        f"Episodes: {sum(r.counted for r in rows)} counted"
         + (f", {len(excluded)} excluded (harness could not run them)" if excluded else "")
         + "."
     )
     lines.append("Backends that produced this table:")
     for labels, count in sorted(backend_labels(rows).items(), key=lambda kv: -kv[1]):
         lines.append(f"- `{labels}` ({count} episodes)")
-    statuses = Counter(r["result"].get("status") for r in rows if counted(r))
+    statuses = Counter(res.status.value for res in _results(rows))
     lines.append(
         "Outcomes: "
         + ", ".join(f"{k} {v}" for k, v in sorted(statuses.items(), key=lambda kv: -kv[1]))
@@ -277,7 +317,7 @@ def _get(index: dict[Any, dict[str, Any]], **factors: Any) -> dict[str, Any] | N
     return index.get(tuple(sorted(factors.items())))
 
 
-def _objects_table(summary: dict[str, Any], rows: list[dict[str, Any]]) -> list[str]:
+def _objects_table(summary: dict[str, Any], rows: list[BenchRow]) -> list[str]:
     index = _index(summary)
     lines = ["## Table I: success rate per object, without / with occlusion", ""]
     lines.append(
@@ -319,7 +359,7 @@ def _objects_table(summary: dict[str, Any], rows: list[dict[str, Any]]) -> list[
     return lines + _footer(rows)
 
 
-def _nbv_table(summary: dict[str, Any], rows: list[dict[str, Any]]) -> list[str]:
+def _nbv_table(summary: dict[str, Any], rows: list[BenchRow]) -> list[str]:
     index = _index(summary)
     lines = ["## Table II: success rate vs NBV budget and occlusion level", ""]
     lines.append(
@@ -339,7 +379,7 @@ def _nbv_table(summary: dict[str, Any], rows: list[dict[str, Any]]) -> list[str]
     return lines + _footer(rows)
 
 
-def _distance_table(summary: dict[str, Any], rows: list[dict[str, Any]]) -> list[str]:
+def _distance_table(summary: dict[str, Any], rows: list[BenchRow]) -> list[str]:
     index = _index(summary)
     lines = ["## Table III: success rate vs working distance", ""]
     lines.append(
@@ -357,7 +397,7 @@ def _distance_table(summary: dict[str, Any], rows: list[dict[str, Any]]) -> list
 
 
 def _alignment_table(
-    summary: dict[str, Any], metrics: list[dict[str, Any]], rows: list[dict[str, Any]]
+    summary: dict[str, Any], metrics: list[dict[str, Any]], rows: list[BenchRow]
 ) -> list[str]:
     index = _index(summary)
     by_method = {m.get("method"): m for m in metrics}
@@ -402,7 +442,7 @@ def _alignment_table(
 
 
 def _scorers_table(
-    summary: dict[str, Any], metrics: list[dict[str, Any]], rows: list[dict[str, Any]]
+    summary: dict[str, Any], metrics: list[dict[str, Any]], rows: list[BenchRow]
 ) -> list[str]:
     by_scorer = {m.get("scorer"): m for m in metrics}
     lines = ["## Scorers (beyond the paper): hard occlusion, MV with two NBVs", ""]
@@ -430,12 +470,11 @@ def _scorers_table(
 
 
 def _ladder_table(
-    summary: dict[str, Any], metrics: list[dict[str, Any]], rows: list[dict[str, Any]]
+    summary: dict[str, Any], metrics: list[dict[str, Any]], rows: list[BenchRow]
 ) -> list[str]:
     index = _index(summary)
     by_cell = {
-        (g[0]["factors"]["rung"], g[0]["factors"]["occlusion"]): g
-        for g in group_rows("ladder", rows)
+        (g[0].factors["rung"], g[0].factors["occlusion"]): g for g in group_rows("ladder", rows)
     }
     statuses = {(m["rung"], m["occlusion"]): m["statuses"] for m in metrics}
     lines = ["## Ladder: where success goes", ""]
@@ -470,9 +509,9 @@ def _ladder_table(
     return lines + _footer(rows)
 
 
-def _timing_table(protocol: str, rows: list[dict[str, Any]]) -> list[str]:
+def _timing_table(protocol: str, rows: list[BenchRow]) -> list[str]:
     """Median ms per stage, per cell with the target pooled (the object rarely matters)."""
-    groups: dict[tuple[tuple[str, Any], ...], list[dict[str, Any]]] = {}
+    groups: dict[tuple[tuple[str, Any], ...], list[BenchRow]] = {}
     for cell_rows in group_rows(protocol, rows):
         for row in cell_rows:
             key = tuple((k, v) for k, v in _factors(row).items() if k != "object")
@@ -666,23 +705,29 @@ def _plots(protocol: str, summary: dict[str, Any], out: Path) -> list[Path]:
 def report_protocol(
     protocol: str, out: Path, rows: list[dict[str, Any]] | None = None
 ) -> list[Path]:
-    """Write summary.json, metrics.json, tables.md and plots of ``protocol`` from ``out``'s rows."""
+    """Write summary.json, metrics.json, tables.md and plots of ``protocol`` from ``out``'s rows
+    (``rows``: ``episodes.jsonl`` rows, read from ``out`` when not given)."""
     if protocol == P.CLEAR:
         from graspview.bench.clear import report_clear
 
         return report_clear(out, rows)
     out = Path(out)
-    if rows is None:
-        rows = read_rows(out / EPISODES_FILE)
-    rows = [r for r in rows if r.get("protocol") == protocol]
-    summary = summarize(protocol, rows)
-    metrics = [cell_metrics(g) for g in group_rows(protocol, rows)]
-    written = []
+    records = bench_rows(read_rows(out / EPISODES_FILE) if rows is None else rows, protocol)
+    summary = summarize(protocol, records)
+    metrics = [cell_metrics(g) for g in group_rows(protocol, records)]
     (out / "summary.json").write_text(json.dumps(finite_json(summary), indent=2))
     (out / "metrics.json").write_text(
         json.dumps(finite_json({"protocol": protocol, "cells": metrics}), indent=2)
     )
-    written += [out / "summary.json", out / "metrics.json"]
+    (out / "tables.md").write_text(_tables_md(protocol, summary, metrics, records))
+    written = [out / "summary.json", out / "metrics.json", out / "tables.md"]
+    return written + _plots(protocol, summary, out)
+
+
+def _tables_md(
+    protocol: str, summary: dict[str, Any], metrics: list[dict[str, Any]], rows: list[BenchRow]
+) -> str:
+    """``tables.md`` of an episode protocol: the paper's table beside ours, then the timings."""
     tables = {
         "objects": lambda: _objects_table(summary, rows),
         "nbv": lambda: _nbv_table(summary, rows),
@@ -702,7 +747,4 @@ def report_protocol(
     lines += tables[protocol]() if protocol in tables else []
     if rows:
         lines += _timing_table(protocol, rows)
-    (out / "tables.md").write_text("\n".join(lines) + "\n")
-    written.append(out / "tables.md")
-    written += _plots(protocol, summary, out)
-    return written
+    return "\n".join(lines) + "\n"
