@@ -217,6 +217,9 @@ def clear_episode_fn(out: Path) -> Any:
 
 # ------------------------------------------------------------------------------------ statistics
 
+# A cell of the grid: (method, planner, layout, objects).
+CellKey = tuple[str, str, str, int]
+
 
 def _counted(row: dict[str, Any]) -> bool:
     return not row.get("harness_error")
@@ -229,7 +232,7 @@ def _mean_sd(values: list[float]) -> tuple[float, float]:
     return (statistics.fmean(vals), statistics.stdev(vals) if len(vals) > 1 else 0.0)
 
 
-def _cell_key(row: dict[str, Any]) -> tuple[str, str, str, int]:
+def _cell_key(row: dict[str, Any]) -> CellKey:
     f = row["factors"]
     return (str(f["method"]), str(f["planner"]), str(f["layout"]), int(f["objects"]))
 
@@ -424,8 +427,22 @@ def tables_md(rows: Sequence[dict[str, Any]]) -> str:
     groups = group_runs(rows)
     cells = {k: cell_summary(g) for k, g in groups.items()}
     metrics = {k: cell_metrics(g) for k, g in groups.items()}
-    lines = ["# graspview bench clear", ""]
-    lines += [
+    lines = _intro_lines()
+    layouts = sorted({k[2] for k in cells}, key=lambda x: LAYOUTS.index(x) if x in LAYOUTS else 9)
+    for layout in layouts:
+        for objects in sorted({k[3] for k in cells if k[2] == layout}):
+            lines += _scene_table(groups, cells, layout, objects)
+    lines += _failures_table(metrics)
+    lines += _kinds_table(metrics)
+    lines += _backends_and_runs(cells, metrics)
+    return "\n".join(lines) + "\n"
+
+
+def _intro_lines() -> list[str]:
+    """The page's title and what its numbers mean, ours beside the published ones."""
+    return [
+        "# graspview bench clear",
+        "",
         "Clutter removal as VGN and GIGA define it: a pile or packed scene, rounds of one target "
         "and one grasp until nothing is left, two consecutive failures, or the attempt budget. "
         "GSR = successful rounds / rounds, DR = objects removed / objects present. A round is "
@@ -441,53 +458,65 @@ def tables_md(rows: Sequence[dict[str, Any]]) -> str:
         "count attempts (their planner's 'no grasp detected' ends the scene uncounted). Mean "
         "± sd: of the per-run GSR and DR over runs (published: over seeds of 100 scenes each).",
     ]
-    layouts = sorted({k[2] for k in cells}, key=lambda x: LAYOUTS.index(x) if x in LAYOUTS else 9)
-    for layout in layouts:
-        for objects in sorted({k[3] for k in cells if k[2] == layout}):
-            lines += ["", f"## {layout}, {objects} objects", ""]
-            body = []
-            for k, c in cells.items():
-                if k[2] != layout or k[3] != objects:
-                    continue
+
+
+def _scene_table(
+    groups: dict[CellKey, list[dict[str, Any]]],
+    cells: dict[CellKey, dict[str, Any]],
+    layout: str,
+    objects: int,
+) -> list[str]:
+    """The GSR / DR table of one layout and object count, the published rows and the paired
+    difference beneath."""
+    lines = ["", f"## {layout}, {objects} objects", ""]
+    body = []
+    for k, c in cells.items():
+        if k[2] != layout or k[3] != objects:
+            continue
+        body.append(
+            [
+                f"{c['method']}, {c['planner']}",
+                str(c["runs"]),
+                _rate(c["gsr"], c["gsr_ci95"], c["attempts"], "rounds"),
+                _rate(c["dr"], c["dr_ci95"], c["objects_present"], "objects"),
+                _rate(c["gsr_executed"], c["gsr_executed_ci95"], c["executed"], "grasps"),
+                _pm(c["gsr_run_mean"], c["gsr_run_sd"]),
+                _pm(c["dr_run_mean"], c["dr_run_sd"]),
+                str(c["knocked_off"]),
+                f"{_secs(c['round_s_median'])} / {_secs(c['round_s_max'])}",
+                _secs(c["episodes_per_round"]),
+            ]
+        )
+    if objects == DEFAULT_OBJECTS:
+        for name, per_layout in PUBLISHED.items():
+            if layout in per_layout:
+                g, gs, d, ds = per_layout[layout]
                 body.append(
-                    [
-                        f"{c['method']}, {c['planner']}",
-                        str(c["runs"]),
-                        _rate(c["gsr"], c["gsr_ci95"], c["attempts"], "rounds"),
-                        _rate(c["dr"], c["dr_ci95"], c["objects_present"], "objects"),
-                        _rate(c["gsr_executed"], c["gsr_executed_ci95"], c["executed"], "grasps"),
-                        _pm(c["gsr_run_mean"], c["gsr_run_sd"]),
-                        _pm(c["dr_run_mean"], c["dr_run_sd"]),
-                        str(c["knocked_off"]),
-                        f"{_secs(c['round_s_median'])} / {_secs(c['round_s_max'])}",
-                        _secs(c["episodes_per_round"]),
-                    ]
-                )
-            if objects == DEFAULT_OBJECTS:
-                for name, per_layout in PUBLISHED.items():
-                    if layout in per_layout:
-                        g, gs, d, ds = per_layout[layout]
-                        body.append(
-                            [f"{name} (published)", "–", "–", "–", "–", f"{g:g} ± {gs:g}",
-                             f"{d:g} ± {ds:g}", "–", "–", "–"]
-                        )  # fmt: skip
-            lines += _md(
-                [
-                    "Method, planner",
-                    "runs",
-                    "GSR % pooled",
-                    "DR % pooled",
-                    "GSR % of executed grasps",
-                    "GSR % mean ± sd",
-                    "DR % mean ± sd",
-                    "knocked off",
-                    "round s median / max",
-                    "episodes / round",
-                ],
-                body,
-            )
-            lines += _paired(groups, layout, objects, paired_difference_interval)
-    lines += ["", "## How the failed rounds ended, and why runs stopped", ""]
+                    [f"{name} (published)", "–", "–", "–", "–", f"{g:g} ± {gs:g}",
+                     f"{d:g} ± {ds:g}", "–", "–", "–"]
+                )  # fmt: skip
+    lines += _md(
+        [
+            "Method, planner",
+            "runs",
+            "GSR % pooled",
+            "DR % pooled",
+            "GSR % of executed grasps",
+            "GSR % mean ± sd",
+            "DR % mean ± sd",
+            "knocked off",
+            "round s median / max",
+            "episodes / round",
+        ],
+        body,
+    )
+    lines += _paired(groups, layout, objects, paired_difference_interval)
+    return lines
+
+
+def _failures_table(metrics: dict[CellKey, dict[str, Any]]) -> list[str]:
+    """How the failed rounds of each cell ended, and why its runs stopped."""
+    lines = ["", "## How the failed rounds ended, and why runs stopped", ""]
     body = []
     for k, m in metrics.items():
         fails = ", ".join(f"{s} {n}" for s, n in m["failed_rounds"].items()) or "–"
@@ -503,10 +532,13 @@ def tables_md(rows: Sequence[dict[str, Any]]) -> str:
         "Grasps executed in failed rounds: empty_grasp (closed on nothing: the grasp missed the "
         "object or it had moved), slipped (lost during the lift), motion_failed (the approach "
         "was blocked by something the cloud did not show, or the path had no IK).",
-        "",
-        "## Rounds by the kind of their target (successes / rounds)",
-        "",
     ]
+    return lines
+
+
+def _kinds_table(metrics: dict[CellKey, dict[str, Any]]) -> list[str]:
+    """Successes / rounds of each cell by the kind of the round's target."""
+    lines = ["", "## Rounds by the kind of their target (successes / rounds)", ""]
     kinds = sorted({k for m in metrics.values() for k in m["rounds_by_kind"]})
     body = []
     for k, m in metrics.items():
@@ -515,8 +547,14 @@ def tables_md(rows: Sequence[dict[str, Any]]) -> str:
             [f"{k[0]}, {k[1]}", f"{k[2]}, {k[3]}"]
             + [f"{rk[x]['successes']}/{rk[x]['rounds']}" if x in rk else "–" for x in kinds]
         )
-    lines += _md(["Method, planner", "scene", *kinds], body)
-    lines += [
+    return lines + _md(["Method, planner", "scene", *kinds], body)
+
+
+def _backends_and_runs(
+    cells: dict[CellKey, dict[str, Any]], metrics: dict[CellKey, dict[str, Any]]
+) -> list[str]:
+    """The round statuses' legend, the backends and target choosers, and the runs counted."""
+    lines = [
         "",
         "Round statuses: the episode's own (graspview.episode.EpisodeStatus: grasp_failed, "
         "no_grasp, no_feasible_grasp, target_not_found, ...), or wrong_object (lifted something "
@@ -544,7 +582,7 @@ def tables_md(rows: Sequence[dict[str, Any]]) -> str:
         + ". Round times exclude scene generation and report writing; they are wall times on "
         "the machine that ran the bench, with --workers runs sharing its cores.",
     ]  # fmt: skip
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def _paired(

@@ -140,80 +140,121 @@ def cells(
 ) -> list[Cell]:
     """The cells of ``protocol`` (not ``all``; see :func:`expand`). ``geometries``: the geometry
     backends of the ``objects`` and ``nbv`` RGB cells (RGB-D cells use the depth sensor)."""
-    from graspview.sim.objects import TARGETS
-
-    out: list[Cell] = []
     if protocol == "objects":
-        for geometry in geometries:
-            tag = _geometry_factor(geometry)
-            for occlusion in ("none", "occluded"):
-                for method, mode in METHOD_MODES.items():
-                    if tag and mode == "rgbd":
-                        continue  # no geometry backend in the RGB-D baseline
-                    options = DemoOptions(mode=mode, nbv=2, distance_m=0.5, geometry=geometry)
-                    for kind in TARGETS:
-                        factors = (("method", method), *tag, ("occlusion", occlusion))
-                        out.append(Cell(protocol, (*factors, ("object", kind)), options))
-    elif protocol == "nbv":
-        for geometry in geometries:
-            tag = _geometry_factor(geometry)
-            for budget in NBV_BUDGETS:
-                for level in NBV_LEVELS:
-                    mode = "sv" if budget == 0 else "mv"
-                    out.append(
-                        Cell(
-                            protocol,
-                            (("nbv", budget), *tag, ("occlusion", level), ("object", "*")),
-                            DemoOptions(mode=mode, nbv=budget, occlusion=level, geometry=geometry),
-                        )
-                    )
-    elif protocol == "distance":
-        for method, mode in DISTANCE_METHODS.items():
-            for d in DISTANCES_M:
-                out.append(
-                    Cell(
-                        protocol,
-                        (("method", method), ("distance_m", d), ("object", "*")),
-                        DemoOptions(mode=mode, nbv=2, occlusion="none", distance_m=d),
-                    )
-                )
-    elif protocol == "alignment":
-        for setting, scale in ALIGNMENT_SETTINGS.items():
-            out.append(
-                Cell(
-                    protocol,
-                    (("method", setting), ("occlusion", "medium"), ("object", "*")),
-                    DemoOptions(mode="mv", nbv=2, occlusion="medium", scale=scale),
-                )
-            )
-    elif protocol == "scorers":
-        for scorer in scorers:
-            out.append(
-                Cell(
-                    protocol,
-                    (("scorer", scorer), ("occlusion", "hard"), ("object", "*")),
-                    DemoOptions(mode="mv", nbv=2, occlusion="hard", scorer=scorer),
-                )
-            )
-    elif protocol == "ladder":
-        for level, share in LADDER_LEVELS.items():
-            for rung, changes in LADDER_RUNGS.items():
-                out.append(
-                    Cell(
-                        protocol,
-                        (("rung", rung), ("occlusion", level), ("object", "*")),
-                        replace(DemoOptions(occlusion=level), **changes),
-                        trial_share=share,
-                        fixed=frozenset(changes),
-                    )
-                )
-    elif protocol == CLEAR:
+        return _objects_cells(geometries)
+    if protocol == "nbv":
+        return _nbv_cells(geometries)
+    if protocol == "distance":
+        return _distance_cells()
+    if protocol == "alignment":
+        return _alignment_cells()
+    if protocol == "scorers":
+        return _scorers_cells(scorers)
+    if protocol == "ladder":
+        return _ladder_cells()
+    if protocol == CLEAR:
         raise ValueError(
             "the clear protocol runs clearing runs, not episode cells: see graspview.bench.clear"
         )
-    else:
-        known = ", ".join((*PROTOCOLS, ALL))
-        raise ValueError(f"unknown protocol {protocol!r}; known: {known}")
+    known = ", ".join((*PROTOCOLS, ALL))
+    raise ValueError(f"unknown protocol {protocol!r}; known: {known}")
+
+
+def _objects_cells(geometries: tuple[str, ...]) -> list[Cell]:
+    """Table I: each geometry x occlusion x method x target."""
+    from graspview.sim.objects import TARGETS
+
+    protocol = "objects"
+    out: list[Cell] = []
+    for geometry in geometries:
+        tag = _geometry_factor(geometry)
+        for occlusion in ("none", "occluded"):
+            for method, mode in METHOD_MODES.items():
+                if tag and mode == "rgbd":
+                    continue  # no geometry backend in the RGB-D baseline
+                options = DemoOptions(mode=mode, nbv=2, distance_m=0.5, geometry=geometry)
+                for kind in TARGETS:
+                    factors = (("method", method), *tag, ("occlusion", occlusion))
+                    out.append(Cell(protocol, (*factors, ("object", kind)), options))
+    return out
+
+
+def _nbv_cells(geometries: tuple[str, ...]) -> list[Cell]:
+    """Table II: each geometry x NBV budget x occlusion level, the targets in turn."""
+    protocol = "nbv"
+    out: list[Cell] = []
+    for geometry in geometries:
+        tag = _geometry_factor(geometry)
+        for budget in NBV_BUDGETS:
+            for level in NBV_LEVELS:
+                mode = "sv" if budget == 0 else "mv"
+                out.append(
+                    Cell(
+                        protocol,
+                        (("nbv", budget), *tag, ("occlusion", level), ("object", "*")),
+                        DemoOptions(mode=mode, nbv=budget, occlusion=level, geometry=geometry),
+                    )
+                )
+    return out
+
+
+def _distance_cells() -> list[Cell]:
+    """Table III: each method x working distance, no occlusion, the targets in turn."""
+    out: list[Cell] = []
+    for method, mode in DISTANCE_METHODS.items():
+        for d in DISTANCES_M:
+            out.append(
+                Cell(
+                    "distance",
+                    (("method", method), ("distance_m", d), ("object", "*")),
+                    DemoOptions(mode=mode, nbv=2, occlusion="none", distance_m=d),
+                )
+            )
+    return out
+
+
+def _alignment_cells() -> list[Cell]:
+    """Table IV: lambda fixed at 1 vs recovered, MV on medium occlusion."""
+    out: list[Cell] = []
+    for setting, scale in ALIGNMENT_SETTINGS.items():
+        out.append(
+            Cell(
+                "alignment",
+                (("method", setting), ("occlusion", "medium"), ("object", "*")),
+                DemoOptions(mode="mv", nbv=2, occlusion="medium", scale=scale),
+            )
+        )
+    return out
+
+
+def _scorers_cells(scorers: tuple[str, ...]) -> list[Cell]:
+    """Each view scorer, MV on hard occlusion."""
+    out: list[Cell] = []
+    for scorer in scorers:
+        out.append(
+            Cell(
+                "scorers",
+                (("scorer", scorer), ("occlusion", "hard"), ("object", "*")),
+                DemoOptions(mode="mv", nbv=2, occlusion="hard", scorer=scorer),
+            )
+        )
+    return out
+
+
+def _ladder_cells() -> list[Cell]:
+    """Each occlusion level x rung of the ladder, a level's share of the trials."""
+    out: list[Cell] = []
+    for level, share in LADDER_LEVELS.items():
+        for rung, changes in LADDER_RUNGS.items():
+            out.append(
+                Cell(
+                    "ladder",
+                    (("rung", rung), ("occlusion", level), ("object", "*")),
+                    replace(DemoOptions(occlusion=level), **changes),
+                    trial_share=share,
+                    fixed=frozenset(changes),
+                )
+            )
     return out
 
 
