@@ -244,13 +244,7 @@ def mvs_quality_folder(
     reconstruction of all views, after a warm-up on two, divided by the view count). ``out``: a
     folder for ``report.html``, ``results.json`` and one picture per view.
     """
-    import json
-    import time
-    from pathlib import Path
-
     from graspview.capture.posed_folder import PosedFolderError, load_posed_folder, require_baseline
-    from graspview.perception.base import ReconstructionHints
-    from graspview.perception.mvs import make_mvs_geometry
 
     folder = load_posed_folder(root, depth_scale=depth_scale, min_views=2)
     require_baseline(folder)
@@ -258,6 +252,34 @@ def mvs_quality_folder(
         raise PosedFolderError(
             folder.root / "depth", "has no depth image: the errors need a reference depth"
         )
+    geometry, result, wall = _reconstruct_folder(folder, overrides)
+    recon = result.reconstruction
+    rows: list[dict[str, Any]] = []
+    pictures: list[Any] = []
+    for s in range(len(folder.views)):
+        rows.append(_folder_view_row(folder, s, result, wall))
+        if out is not None:
+            pictures.append(_view_picture(folder.images[s], folder.depth[s], recon, s))
+    payload = {
+        "data": str(folder.root),
+        "geometry": "mvs",
+        "config": repr(geometry.config),
+        "grid_hw": list(recon.grid_hw),
+        "summary": _folder_summary(folder, rows, result, wall),
+        "rows": rows,
+    }
+    if out is not None:
+        payload["report"] = _write_folder_outputs(out, payload, rows, pictures)
+    return payload
+
+
+def _reconstruct_folder(folder: Any, overrides: dict[str, Any] | None) -> tuple[Any, Any, float]:
+    """``mvs`` on all the folder's views after a warm-up on two: (geometry, result, wall s)."""
+    import time
+
+    from graspview.perception.base import ReconstructionHints
+    from graspview.perception.mvs import make_mvs_geometry
+
     S = len(folder.images)
     K = np.tile(folder.K, (S, 1, 1))
     warm = make_mvs_geometry(**(overrides or {}))
@@ -269,50 +291,58 @@ def mvs_quality_folder(
     result = geometry.stereo(
         list(folder.images), ReconstructionHints(K=K, T_base_cam=folder.T_base_cam)
     )
-    wall = time.perf_counter() - t0
+    return geometry, result, time.perf_counter() - t0
+
+
+def _folder_view_row(folder: Any, s: int, result: Any, wall: float) -> dict[str, Any]:
+    """View ``s``'s row: its status, neighbours, depth errors and completeness (per object too)."""
+    S = len(folder.images)
     recon = result.reconstruction
     ids = [v.id for v in folder.views]
-    rows: list[dict[str, Any]] = []
-    pictures: list[Any] = []
-    for s, view in enumerate(folder.views):
-        report = result.views[s]
-        row: dict[str, Any] = {
-            "view": view.id,
-            "status": report.status.value,
-            "detail": report.detail,
-            "neighbours": [ids[n] for n in report.neighbours],
-            "has_parallax": bool(report.neighbours),
-            "depth_range_m": [round(float(x), 4) for x in report.depth_range_m],
-            "completeness": float((recon.confidence[s] > 0).mean()),
-            "objects": {},
-            "wall_s": wall / S,
-        }
-        ref = folder.depth[s]
+    view = folder.views[s]
+    report = result.views[s]
+    row: dict[str, Any] = {
+        "view": view.id,
+        "status": report.status.value,
+        "detail": report.detail,
+        "neighbours": [ids[n] for n in report.neighbours],
+        "has_parallax": bool(report.neighbours),
+        "depth_range_m": [round(float(x), 4) for x in report.depth_range_m],
+        "completeness": float((recon.confidence[s] > 0).mean()),
+        "objects": {},
+        "wall_s": wall / S,
+    }
+    ref = folder.depth[s]
+    if ref is not None:
+        err = depth_errors(recon, s, ref)
+        a = np.abs(err)
+        row.update(
+            compared_px=int(err.size),
+            median_rel_error=float(np.median(a)) if a.size else None,
+            p90_rel_error=float(np.quantile(a, 0.9)) if a.size else None,
+            signed_median_rel_error=float(np.median(err)) if a.size else None,
+            outlier_fraction=float(np.mean(a > FOLDER_OUTLIER_REL)) if a.size else None,
+        )
+    for name, masks in folder.masks.items():
+        mask = masks[s]
+        if mask is None or not mask.any():
+            continue
+        grid = recon.mask_to_grid(mask)
+        entry: dict[str, Any] = {"completeness": float((recon.confidence[s][grid] > 0).mean())}
         if ref is not None:
-            err = depth_errors(recon, s, ref)
-            a = np.abs(err)
-            row.update(
-                compared_px=int(err.size),
-                median_rel_error=float(np.median(a)) if a.size else None,
-                p90_rel_error=float(np.quantile(a, 0.9)) if a.size else None,
-                signed_median_rel_error=float(np.median(err)) if a.size else None,
-                outlier_fraction=float(np.mean(a > FOLDER_OUTLIER_REL)) if a.size else None,
-            )
-        for name, masks in folder.masks.items():
-            mask = masks[s]
-            if mask is None or not mask.any():
-                continue
-            grid = recon.mask_to_grid(mask)
-            entry: dict[str, Any] = {"completeness": float((recon.confidence[s][grid] > 0).mean())}
-            if ref is not None:
-                err = depth_errors(recon, s, np.where(mask, ref, 0.0))
-                entry["median_rel_error"] = float(np.median(np.abs(err))) if err.size else None
-            row["objects"][name] = entry
-        rows.append(row)
-        if out is not None:
-            pictures.append(_view_picture(folder.images[s], ref, recon, s))
+            err = depth_errors(recon, s, np.where(mask, ref, 0.0))
+            entry["median_rel_error"] = float(np.median(np.abs(err))) if err.size else None
+        row["objects"][name] = entry
+    return row
+
+
+def _folder_summary(
+    folder: Any, rows: list[dict[str, Any]], result: Any, wall: float
+) -> dict[str, Any]:
+    """The folder's summary over the views with parallax and reference depth."""
+    S = len(folder.images)
     used = [r for r in rows if r["has_parallax"] and r.get("median_rel_error") is not None]
-    summary: dict[str, Any] = {
+    return {
         "views": S,
         "views_with_parallax": len(used),
         "worst_median_rel_error": max((r["median_rel_error"] for r in used), default=None),
@@ -329,28 +359,28 @@ def mvs_quality_folder(
         "wall_s_per_view": wall / S,
         "pose_refinement": None if result.refinement is None else result.refinement.reason,
     }
-    payload = {
-        "data": str(folder.root),
-        "geometry": "mvs",
-        "config": repr(geometry.config),
-        "grid_hw": list(recon.grid_hw),
-        "summary": summary,
-        "rows": rows,
-    }
-    if out is not None:
-        out_dir = Path(out)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "results.json").write_text(json.dumps(payload, indent=1))
-        from PIL import Image
 
-        names = []
-        for row, picture in zip(rows, pictures):
-            name = f"view-{row['view']}.png"
-            Image.fromarray(picture).save(out_dir / name)
-            names.append(name)
-        (out_dir / "report.html").write_text(_folder_report(payload, names))
-        payload["report"] = str(out_dir / "report.html")
-    return payload
+
+def _write_folder_outputs(
+    out: Any, payload: dict[str, Any], rows: list[dict[str, Any]], pictures: list[Any]
+) -> str:
+    """Write ``results.json``, one picture per view and ``report.html``; returns the report's
+    path."""
+    import json
+    from pathlib import Path
+
+    from PIL import Image
+
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "results.json").write_text(json.dumps(payload, indent=1))
+    names = []
+    for row, picture in zip(rows, pictures):
+        name = f"view-{row['view']}.png"
+        Image.fromarray(picture).save(out_dir / name)
+        names.append(name)
+    (out_dir / "report.html").write_text(_folder_report(payload, names))
+    return str(out_dir / "report.html")
 
 
 def _pct(x: float | None, digits: int = 2) -> str:

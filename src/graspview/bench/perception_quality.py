@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -184,13 +185,11 @@ def nbv_quality_experiment(
     :func:`visible_fraction_at`). The cloud is the emulated single-view reconstruction at the true
     scale, the target points those under the true target mask (what an oracle segmenter gives).
     """
-    from graspview.active.candidates import conical_candidates
-    from graspview.active.nbv import select_next_best_view
     from graspview.active.scorers import HeuristicScorer
-    from graspview.perception.base import ScoringContext
 
     rng = np.random.default_rng(seed)
     scorer = HeuristicScorer()
+    cone = _Cone(alpha_max_deg, n_alpha, n_beta)
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     for i in range(n_scenes):
@@ -200,45 +199,7 @@ def nbv_quality_experiment(
             rows.append(failed)
             continue
         try:
-            world, robot = scene.world, scene.robot
-            obs = robot.capture()
-            index = world.object_index[scene.target]
-            points, colors, is_target = _emulated_cloud(
-                obs, index, _transparent_names(scene), seed + i
-            )
-            if not is_target.any():
-                rows.append({"seed": seed + i, "target": kind, "status": "target not in view"})
-                continue
-            center = points[is_target].mean(axis=0)
-            candidates = conical_candidates(
-                obs.T_base_cam, center, np.deg2rad(alpha_max_deg), n_alpha, n_beta
-            )
-            checks = [robot.check_camera_pose(pose) for pose in candidates]
-            feasible = np.array([c.ok for c in checks])
-            ok = np.flatnonzero(feasible)
-            if ok.size == 0:
-                rows.append({"seed": seed + i, "target": kind, "status": "no feasible candidate"})
-                continue
-            truth = np.full(len(candidates), np.nan)
-            for k in ok:
-                truth[k] = visible_fraction_at(scene, candidates[k], checks[k].q)
-            context = ScoringContext(
-                query=kind, K=obs.K, hw=obs.hw, points_base=points, colors=colors,
-                target_index=is_target, center_base=center,
-                observed_T_base_cam=obs.T_base_cam[None],
-            )  # fmt: skip
-            choice = select_next_best_view(scorer, candidates, context, feasible=feasible)
-            random_pick = int(rng.choice(ok))
-            chosen = float(truth[choice.index])
-            rows.append({
-                "seed": seed + i, "target": kind, "status": "ok",
-                "initial_visible": float(scene.visible_fraction), "n_feasible": int(ok.size),
-                "heuristic_index": choice.index, "heuristic_visible": chosen,
-                "random_index": random_pick, "random_visible": float(truth[random_pick]),
-                "oracle_index": int(np.nanargmax(truth)), "oracle_visible": float(np.nanmax(truth)),
-                "share_of_feasible_beaten": float(np.mean(truth[ok] < chosen)),
-                "share_of_feasible_tied": float(np.mean(truth[ok] == chosen)),
-            })  # fmt: skip
+            rows.append(_nbv_scene_row(scene, kind, seed + i, rng, scorer, cone))
         finally:
             _close(scene)
     done = [r for r in rows if r["status"] == "ok"]
@@ -249,25 +210,83 @@ def nbv_quality_experiment(
         "wall_s": time.perf_counter() - t0,
     }
     if done:
-        h = np.array([r["heuristic_visible"] for r in done])
-        rnd = np.array([r["random_visible"] for r in done])
-        o = np.array([r["oracle_visible"] for r in done])
-        gap = (o - h) / np.maximum(o, 1e-9)
-        summary.update(
-            mean_initial_visible=float(np.mean([r["initial_visible"] for r in done])),
-            mean_heuristic_visible=float(h.mean()),
-            mean_random_visible=float(rnd.mean()),
-            mean_oracle_visible=float(o.mean()),
-            win_rate_vs_random=float(np.mean(h > rnd)),
-            tie_rate_vs_random=float(np.mean(h == rnd)),
-            mean_share_of_feasible_beaten=float(
-                np.mean([r["share_of_feasible_beaten"] for r in done])
-            ),
-            mean_relative_gap_to_oracle=float(gap.mean()),
-            mean_ratio_to_oracle=float(np.mean(h / np.maximum(o, 1e-9))),
-        )
+        summary.update(_nbv_means(done))
     summary["rows"] = rows
     return summary
+
+
+@dataclass(frozen=True)
+class _Cone:
+    """The NBV candidates' cone: its half-angle and the sampler's rings and rays."""
+
+    alpha_max_deg: float
+    n_alpha: int
+    n_beta: int
+
+
+def _nbv_scene_row(
+    scene: Any, kind: str, scene_seed: int, rng: np.random.Generator, scorer: Any, cone: _Cone
+) -> dict[str, Any]:
+    """One scene's row: the heuristic's, a random feasible and the oracle's candidate, each with
+    the true visible fraction at its pose (one draw of ``rng`` when a candidate is feasible)."""
+    from graspview.active.candidates import conical_candidates
+    from graspview.active.nbv import select_next_best_view
+    from graspview.perception.base import ScoringContext
+
+    world, robot = scene.world, scene.robot
+    obs = robot.capture()
+    index = world.object_index[scene.target]
+    points, colors, is_target = _emulated_cloud(obs, index, _transparent_names(scene), scene_seed)
+    if not is_target.any():
+        return {"seed": scene_seed, "target": kind, "status": "target not in view"}
+    center = points[is_target].mean(axis=0)
+    candidates = conical_candidates(
+        obs.T_base_cam, center, np.deg2rad(cone.alpha_max_deg), cone.n_alpha, cone.n_beta
+    )
+    checks = [robot.check_camera_pose(pose) for pose in candidates]
+    feasible = np.array([c.ok for c in checks])
+    ok = np.flatnonzero(feasible)
+    if ok.size == 0:
+        return {"seed": scene_seed, "target": kind, "status": "no feasible candidate"}
+    truth = np.full(len(candidates), np.nan)
+    for k in ok:
+        truth[k] = visible_fraction_at(scene, candidates[k], checks[k].q)
+    context = ScoringContext(
+        query=kind, K=obs.K, hw=obs.hw, points_base=points, colors=colors,
+        target_index=is_target, center_base=center,
+        observed_T_base_cam=obs.T_base_cam[None],
+    )  # fmt: skip
+    choice = select_next_best_view(scorer, candidates, context, feasible=feasible)
+    random_pick = int(rng.choice(ok))
+    chosen = float(truth[choice.index])
+    return {
+        "seed": scene_seed, "target": kind, "status": "ok",
+        "initial_visible": float(scene.visible_fraction), "n_feasible": int(ok.size),
+        "heuristic_index": choice.index, "heuristic_visible": chosen,
+        "random_index": random_pick, "random_visible": float(truth[random_pick]),
+        "oracle_index": int(np.nanargmax(truth)), "oracle_visible": float(np.nanmax(truth)),
+        "share_of_feasible_beaten": float(np.mean(truth[ok] < chosen)),
+        "share_of_feasible_tied": float(np.mean(truth[ok] == chosen)),
+    }  # fmt: skip
+
+
+def _nbv_means(done: list[dict[str, Any]]) -> dict[str, float]:
+    """The bar's means over the scenes that ran: visibility of each choice, wins, the gap."""
+    h = np.array([r["heuristic_visible"] for r in done])
+    rnd = np.array([r["random_visible"] for r in done])
+    o = np.array([r["oracle_visible"] for r in done])
+    gap = (o - h) / np.maximum(o, 1e-9)
+    return dict(
+        mean_initial_visible=float(np.mean([r["initial_visible"] for r in done])),
+        mean_heuristic_visible=float(h.mean()),
+        mean_random_visible=float(rnd.mean()),
+        mean_oracle_visible=float(o.mean()),
+        win_rate_vs_random=float(np.mean(h > rnd)),
+        tie_rate_vs_random=float(np.mean(h == rnd)),
+        mean_share_of_feasible_beaten=float(np.mean([r["share_of_feasible_beaten"] for r in done])),
+        mean_relative_gap_to_oracle=float(gap.mean()),
+        mean_ratio_to_oracle=float(np.mean(h / np.maximum(o, 1e-9))),
+    )
 
 
 def perception_quality_command(

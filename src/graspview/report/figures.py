@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import base64
 import io
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -243,33 +244,12 @@ def cloud_views(
     ``reference_T_base_cam`` (e.g. the initial view), from that camera's side of the target: the
     side the cloud was seen from. Returns ``[(label, rgb), ...]``; empty without points.
     """
-    from graspview.active.render import render_view
-    from graspview.geometry import intrinsics_from_fov, look_at
-
-    scene = (
-        None if points_base is None else np.asarray(points_base, dtype=np.float64).reshape(-1, 3)
-    )
+    scene, scene_rgb = _finite_scene(points_base, colors, max_points, rng_seed)
     target = (
         None
         if target_points_base is None
         else np.asarray(target_points_base, dtype=np.float64).reshape(-1, 3)
     )
-    if scene is not None:
-        keep = np.all(np.isfinite(scene), axis=1)
-        scene_rgb = (
-            np.full((len(scene), 3), 180, np.uint8)
-            if colors is None
-            else to_rgb_uint8(np.asarray(colors).reshape(-1, 1, 3), "colors").reshape(-1, 3)
-        )
-        if len(scene_rgb) != len(scene):
-            raise ValueError(
-                f"colors has {len(scene_rgb)} rows but the cloud has {len(scene)} points"
-            )
-        scene, scene_rgb = scene[keep], scene_rgb[keep]
-        if len(scene) > max_points:
-            # A seeded subsample keeps the report fast on dense clouds; renderings look the same.
-            idx = np.random.default_rng(rng_seed).choice(len(scene), max_points, replace=False)
-            scene, scene_rgb = scene[idx], scene_rgb[idx]
     if target is not None:
         target = target[np.all(np.isfinite(target), axis=1)]
     have_scene = scene is not None and len(scene) > 0
@@ -293,22 +273,71 @@ def cloud_views(
         # Target first: the z-buffer breaks depth ties by the smallest index, so it wins them.
         parts_p.append(target)
         parts_c.append(np.tile(np.asarray(TARGET_RGB, np.uint8), (len(target), 1)))
-    if scene is not None and have_scene:
+    if scene is not None and scene_rgb is not None and have_scene:
         parts_p.append(scene)
         parts_c.append(scene_rgb)
-    P = np.concatenate(parts_p)
-    C = np.concatenate(parts_c)
+    ring = _Ring(hw, azimuths_deg, elevation_deg, fovy_deg, centre, distance)
+    return _ring_views(np.concatenate(parts_p), np.concatenate(parts_c), ring, reference_T_base_cam)
 
+
+def _finite_scene(
+    points_base: ArrayLike | None, colors: ArrayLike | None, max_points: int, rng_seed: int
+) -> tuple[NDArray[np.float64] | None, NDArray[np.uint8] | None]:
+    """The cloud's finite points and their colours (grey without colours), a seeded subsample of
+    ``max_points`` of them when there are more; ``(None, None)`` without a cloud."""
+    if points_base is None:
+        return None, None
+    scene = np.asarray(points_base, dtype=np.float64).reshape(-1, 3)
+    keep = np.all(np.isfinite(scene), axis=1)
+    scene_rgb = (
+        np.full((len(scene), 3), 180, np.uint8)
+        if colors is None
+        else to_rgb_uint8(np.asarray(colors).reshape(-1, 1, 3), "colors").reshape(-1, 3)
+    )
+    if len(scene_rgb) != len(scene):
+        raise ValueError(f"colors has {len(scene_rgb)} rows but the cloud has {len(scene)} points")
+    scene, scene_rgb = scene[keep], scene_rgb[keep]
+    if len(scene) > max_points:
+        # A seeded subsample keeps the report fast on dense clouds; renderings look the same.
+        idx = np.random.default_rng(rng_seed).choice(len(scene), max_points, replace=False)
+        scene, scene_rgb = scene[idx], scene_rgb[idx]
+    return scene, scene_rgb
+
+
+@dataclass(frozen=True)
+class _Ring:
+    """The look-at cameras of :func:`cloud_views`: image size, azimuths, elevation, field of
+    view, and the centre they look at from ``distance`` metres."""
+
+    hw: tuple[int, int]
+    azimuths_deg: tuple[float, ...]
+    elevation_deg: float
+    fovy_deg: float
+    centre: NDArray[np.float64]
+    distance: float
+
+
+def _ring_views(
+    P: NDArray[np.float64],
+    C: NDArray[np.uint8],
+    ring: _Ring,
+    reference_T_base_cam: ArrayLike | None,
+) -> list[tuple[str, NDArray[np.uint8]]]:
+    """Render the coloured cloud from each camera of the ring, labelled by its azimuth."""
+    from graspview.active.render import render_view
+    from graspview.geometry import intrinsics_from_fov, look_at
+
+    hw, centre, distance = ring.hw, ring.centre, ring.distance
     H, W = hw
-    K = intrinsics_from_fov(W, H, fovy_deg)
-    el = np.deg2rad(elevation_deg)
+    K = intrinsics_from_fov(W, H, ring.fovy_deg)
+    el = np.deg2rad(ring.elevation_deg)
     az_ref = 0.0
     if reference_T_base_cam is not None:
         side = np.asarray(reference_T_base_cam, dtype=np.float64)[:3, 3] - centre
         if np.hypot(side[0], side[1]) > 1e-6:
             az_ref = float(np.arctan2(side[1], side[0]))
     out: list[tuple[str, NDArray[np.uint8]]] = []
-    for az_deg in azimuths_deg:
+    for az_deg in ring.azimuths_deg:
         az = az_ref + np.deg2rad(az_deg)
         direction = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         T_base_cam = look_at(centre + distance * direction, centre, [0.0, 0.0, -1.0])
@@ -319,7 +348,7 @@ def cloud_views(
             "from the initial view's side" if reference_T_base_cam is not None else "from base +x"
         )
         out.append(
-            (f"azimuth {az_deg:+.0f} deg {where}, elevation {elevation_deg:.0f} deg", res.rgb)
+            (f"azimuth {az_deg:+.0f} deg {where}, elevation {ring.elevation_deg:.0f} deg", res.rgb)
         )
     return out
 

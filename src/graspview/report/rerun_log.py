@@ -61,23 +61,35 @@ def write_rerun(result: EpisodeResult, artifacts: EpisodeArtifacts | None, path:
     ``rerun-sdk``.
     """
     rr = require("rerun", feature="rerun recording", extra="viz")
-    from graspview.report.figures import gripper_wireframe_tcp
-
     art = artifacts if artifacts is not None else EpisodeArtifacts()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    # A fresh recording id per file: without one, every recording of a process shares a default id
-    # and a viewer merges them.
-    recording_id = str(uuid.uuid4())
-    try:
-        rec = rr.RecordingStream(application_id="graspview", recording_id=recording_id)
-    except TypeError:  # rerun < 0.20: RecordingStream wraps a native handle; use the factory
-        rec = rr.new_recording("graspview", recording_id=recording_id)
+    rec = _new_recording(rr)
     rec.save(str(out))
 
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.log("result", rr.TextDocument(json.dumps(result.to_dict(), indent=2)), static=True)
+    _log_views(rr, rec, result, art)
+    _log_nbv_steps(rr, rec, result, art)
+    _log_clouds(rr, rec, art)
+    _log_grasp(rr, rec, result, art)
+    rec.flush()
+    return out
 
+
+def _new_recording(rr: Any) -> Any:
+    """A recording stream with a fresh recording id."""
+    # A fresh recording id per file: without one, every recording of a process shares a default id
+    # and a viewer merges them.
+    recording_id = str(uuid.uuid4())
+    try:
+        return rr.RecordingStream(application_id="graspview", recording_id=recording_id)
+    except TypeError:  # rerun < 0.20: RecordingStream wraps a native handle; use the factory
+        return rr.new_recording("graspview", recording_id=recording_id)
+
+
+def _log_views(rr: Any, rec: Any, result: EpisodeResult, art: EpisodeArtifacts) -> None:
+    """Each captured view: its camera, its image and its target mask (timeline ``view``)."""
     K = art.K
     for i in range(max(len(art.captured_rgb), len(result.views))):
         _set_sequence(rec, "view", i)
@@ -97,6 +109,11 @@ def write_rerun(result: EpisodeResult, artifacts: EpisodeArtifacts | None, path:
             mask = np.asarray(art.captured_masks[i]).astype(np.uint8)
             rec.log(f"{entity}/image/target_mask", rr.SegmentationImage(mask))
 
+
+def _log_nbv_steps(rr: Any, rec: Any, result: EpisodeResult, art: EpisodeArtifacts) -> None:
+    """Every NBV candidate: its camera, its rendering when kept, and a labelled centre point
+    (timeline ``nbv_step``)."""
+    K = art.K
     for s, step in enumerate(result.nbv_steps):
         _set_sequence(rec, "nbv_step", s)
         images = art.candidate_images[s] if s < len(art.candidate_images) else ()
@@ -123,6 +140,9 @@ def write_rerun(result: EpisodeResult, artifacts: EpisodeArtifacts | None, path:
                 rr.Points3D([position], colors=[colour], radii=0.008, labels=[label]),
             )
 
+
+def _log_clouds(rr: Any, rec: Any, art: EpisodeArtifacts) -> None:
+    """The fused scene cloud and the target's points."""
     if art.fused_points_base is not None and len(art.fused_points_base):
         colors = None if art.fused_colors is None else np.asarray(art.fused_colors, dtype=np.uint8)
         rec.log(
@@ -143,6 +163,11 @@ def write_rerun(result: EpisodeResult, artifacts: EpisodeArtifacts | None, path:
             static=True,
         )
 
+
+def _log_grasp(rr: Any, rec: Any, result: EpisodeResult, art: EpisodeArtifacts) -> None:
+    """The chosen grasp's gripper wireframe, when there is one."""
+    from graspview.report.figures import gripper_wireframe_tcp
+
     T_base_tcp = art.grasp_T_base_tcp
     if T_base_tcp is None and result.chosen_grasp is not None:
         T_base_tcp = np.asarray(result.chosen_grasp.T_base_tcp, dtype=np.float64)
@@ -157,6 +182,3 @@ def write_rerun(result: EpisodeResult, artifacts: EpisodeArtifacts | None, path:
             width = 0.085  # fully open 2F-85
         strips = [transform_points(T_base_tcp, pl) for pl in gripper_wireframe_tcp(width)]
         rec.log("world/grasp", rr.LineStrips3D(strips, colors=[(40, 255, 60)]), static=True)
-
-    rec.flush()
-    return out

@@ -512,24 +512,65 @@ def make_clutter_scene(
     or repeated kinds, and :class:`ClutterGenerationError` (naming the constraint that failed
     most) when ``max_tries`` tries fail.
     """
-    from functools import partial
-
-    from graspview.sim import objects
-    from graspview.sim.robot import SimRobot
-    from graspview.sim.types import ObjectPlacement
-    from graspview.sim.world import CameraConfig as _CameraConfig
-    from graspview.sim.world import build_world
-
     t0 = time.perf_counter()
     check_layout(layout)
+    _check_counts(n_objects, max_tries)
+    rng = np.random.default_rng(seed)
+    chosen, spares = _choose_kinds(layout, n_objects, kinds, rng)
+    world, robot = _build_clutter_world(layout, chosen, spares, camera, textured, seed)
+    T_overview = _overview_pose()
+    failures: Counter[str] = Counter()
+    try:
+        for tries in range(1, max_tries + 1):
+            try:
+                active, q = _one_try(world, robot, layout, chosen, spares, rng, T_overview)
+            except _TryFailed as exc:
+                failures[exc.constraint] += 1
+                continue
+            return ClutterScene(
+                world=world,
+                robot=robot,
+                layout=layout,
+                seed=seed,
+                objects=_scene_objects(world, active),
+                T_base_overview=robot.T_base_cam(),
+                q_overview=q,
+                tries=tries,
+                generation_s=time.perf_counter() - t0,
+                rejected=dict(failures),
+            )
+    except BaseException:
+        world.close()
+        raise
+    world.close()
+    constraint, count = failures.most_common(1)[0]
+    raise ClutterGenerationError(
+        f"could not generate a {layout!r} scene of {n_objects} objects (seed {seed}) in "
+        f"{max_tries} tries; failed constraint: {constraint} ({count}x); all failures: "
+        f"{dict(failures)}",
+        constraint,
+        dict(failures),
+    )
+
+
+def _check_counts(n_objects: Any, max_tries: int) -> None:
+    """Refuse an object count that is not a whole number >= 1, or fewer than one try."""
     if isinstance(n_objects, bool) or not isinstance(n_objects, (int, np.integer)):
         raise ClutterInputError(f"n_objects must be an integer, got {n_objects!r}")
     if n_objects < 1:
         raise ClutterInputError(f"a clutter scene needs at least 1 object, got {n_objects}")
     if max_tries < 1:
         raise ClutterInputError(f"max_tries must be >= 1, got {max_tries}")
+
+
+def _choose_kinds(
+    layout: str, n_objects: int, kinds: Sequence[str] | None, rng: np.random.Generator
+) -> tuple[list[str], list[str]]:
+    """The scene's kinds and a pile's spares: ``kinds`` checked, or drawn without replacement
+    from the layout's pool (one permutation drawn from ``rng``)."""
+    from graspview.sim import objects
+
     pool = layout_pool(layout)
-    rng = np.random.default_rng(seed)
     spares: list[str] = []
     if kinds is None:
         if n_objects > len(pool):
@@ -550,6 +591,26 @@ def make_clutter_scene(
             raise ClutterInputError(f"{len(chosen)} kinds given for {n_objects} objects")
         if len(set(chosen)) != len(chosen):
             raise ClutterInputError(f"the kinds must be distinct, got {chosen}")
+    return chosen, spares
+
+
+def _build_clutter_world(
+    layout: str,
+    chosen: list[str],
+    spares: list[str],
+    camera: CameraConfig | None,
+    textured: bool,
+    seed: int,
+) -> tuple[SimWorld, SimRobot]:
+    """The world with every object (and a pile's spares and box) and its robot."""
+    from functools import partial
+
+    from graspview.sim import objects
+    from graspview.sim.robot import SimRobot
+    from graspview.sim.types import ObjectPlacement
+    from graspview.sim.world import CameraConfig as _CameraConfig
+    from graspview.sim.world import build_world
+
     camera = camera or _CameraConfig()
     # Every body is built at the origin and parked at once; each try puts them on the table.
     placements = [ObjectPlacement(k, k, (0.0, 0.0, 0.0), 0.0) for k in (*chosen, *spares)]
@@ -562,53 +623,22 @@ def make_clutter_scene(
         object_adder=adder,
         extras=_box_extras if layout == "pile" else None,
     )
-    robot = SimRobot(world, seed=seed)
-    T_overview = _overview_pose()
-    failures: Counter[str] = Counter()
-    try:
-        for tries in range(1, max_tries + 1):
-            try:
-                active, q = _one_try(world, robot, layout, chosen, spares, rng, T_overview)
-            except _TryFailed as exc:
-                failures[exc.constraint] += 1
-                continue
-            order = {info.name: i for i, info in enumerate(world.objects)}
-            scene_objects = tuple(
-                SceneObject(
-                    name=info.name,
-                    kind=info.kind,
-                    colour=info.colour,
-                    role="clutter",
-                    T_base_obj=world.object_pose(info.name),
-                    size_m=info.size_m,
-                )
-                for info in (
-                    world.objects[order[n]] for n in sorted(active, key=lambda n: order[n])
-                )
-            )
-            return ClutterScene(
-                world=world,
-                robot=robot,
-                layout=layout,
-                seed=seed,
-                objects=scene_objects,
-                T_base_overview=robot.T_base_cam(),
-                q_overview=q,
-                tries=tries,
-                generation_s=time.perf_counter() - t0,
-                rejected=dict(failures),
-            )
-    except BaseException:
-        world.close()
-        raise
-    world.close()
-    constraint, count = failures.most_common(1)[0]
-    raise ClutterGenerationError(
-        f"could not generate a {layout!r} scene of {n_objects} objects (seed {seed}) in "
-        f"{max_tries} tries; failed constraint: {constraint} ({count}x); all failures: "
-        f"{dict(failures)}",
-        constraint,
-        dict(failures),
+    return world, SimRobot(world, seed=seed)
+
+
+def _scene_objects(world: SimWorld, active: list[str]) -> tuple[SceneObject, ...]:
+    """The records of the objects on the table, in the world's object order."""
+    order = {info.name: i for i, info in enumerate(world.objects)}
+    return tuple(
+        SceneObject(
+            name=info.name,
+            kind=info.kind,
+            colour=info.colour,
+            role="clutter",
+            T_base_obj=world.object_pose(info.name),
+            size_m=info.size_m,
+        )
+        for info in (world.objects[order[n]] for n in sorted(active, key=lambda n: order[n]))
     )
 
 
