@@ -36,14 +36,14 @@ import functools
 import json
 import math
 import statistics
-import time
 from collections import Counter, defaultdict
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from graspview.bench.protocols import EpisodeTask, derive_seed
+from graspview.bench.episode_task import EpisodeTask, derive_seed
+from graspview.bench.stats import finite_json, paired_difference_interval, wilson_interval
 from graspview.clear import GRASPABLE, UNMOVED_ATTEMPTS, ClearOptions, options_key, run_clear
 from graspview.demo import DemoOptions
 
@@ -217,6 +217,9 @@ def clear_episode_fn(out: Path) -> Any:
 
 # ------------------------------------------------------------------------------------ statistics
 
+# A cell of the grid: (method, planner, layout, objects).
+CellKey = tuple[str, str, str, int]
+
 
 def _counted(row: dict[str, Any]) -> bool:
     return not row.get("harness_error")
@@ -229,7 +232,7 @@ def _mean_sd(values: list[float]) -> tuple[float, float]:
     return (statistics.fmean(vals), statistics.stdev(vals) if len(vals) > 1 else 0.0)
 
 
-def _cell_key(row: dict[str, Any]) -> tuple[str, str, str, int]:
+def _cell_key(row: dict[str, Any]) -> CellKey:
     f = row["factors"]
     return (str(f["method"]), str(f["planner"]), str(f["layout"]), int(f["objects"]))
 
@@ -254,8 +257,6 @@ def group_runs(rows: Sequence[dict[str, Any]]) -> dict[tuple[str, str, str, int]
 
 def cell_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """One ``summary.json`` cell (see the module docstring)."""
-    from graspview.bench.report import wilson_interval
-
     used = [r["result"] for r in rows if _counted(r)]
     attempts = sum(int(r.get("attempts") or 0) for r in used)
     successes = sum(int(r.get("successes") or 0) for r in used)
@@ -423,13 +424,25 @@ def _md(header: list[str], body: list[list[str]]) -> list[str]:
 
 def tables_md(rows: Sequence[dict[str, Any]]) -> str:
     """``tables.md`` of the clear protocol."""
-    from graspview.bench.report import paired_difference_interval
-
     groups = group_runs(rows)
     cells = {k: cell_summary(g) for k, g in groups.items()}
     metrics = {k: cell_metrics(g) for k, g in groups.items()}
-    lines = ["# graspview bench clear", ""]
-    lines += [
+    lines = _intro_lines()
+    layouts = sorted({k[2] for k in cells}, key=lambda x: LAYOUTS.index(x) if x in LAYOUTS else 9)
+    for layout in layouts:
+        for objects in sorted({k[3] for k in cells if k[2] == layout}):
+            lines += _scene_table(groups, cells, layout, objects)
+    lines += _failures_table(metrics)
+    lines += _kinds_table(metrics)
+    lines += _backends_and_runs(cells, metrics)
+    return "\n".join(lines) + "\n"
+
+
+def _intro_lines() -> list[str]:
+    """The page's title and what its numbers mean, ours beside the published ones."""
+    return [
+        "# graspview bench clear",
+        "",
         "Clutter removal as VGN and GIGA define it: a pile or packed scene, rounds of one target "
         "and one grasp until nothing is left, two consecutive failures, or the attempt budget. "
         "GSR = successful rounds / rounds, DR = objects removed / objects present. A round is "
@@ -445,53 +458,65 @@ def tables_md(rows: Sequence[dict[str, Any]]) -> str:
         "count attempts (their planner's 'no grasp detected' ends the scene uncounted). Mean "
         "± sd: of the per-run GSR and DR over runs (published: over seeds of 100 scenes each).",
     ]
-    layouts = sorted({k[2] for k in cells}, key=lambda x: LAYOUTS.index(x) if x in LAYOUTS else 9)
-    for layout in layouts:
-        for objects in sorted({k[3] for k in cells if k[2] == layout}):
-            lines += ["", f"## {layout}, {objects} objects", ""]
-            body = []
-            for k, c in cells.items():
-                if k[2] != layout or k[3] != objects:
-                    continue
+
+
+def _scene_table(
+    groups: dict[CellKey, list[dict[str, Any]]],
+    cells: dict[CellKey, dict[str, Any]],
+    layout: str,
+    objects: int,
+) -> list[str]:
+    """The GSR / DR table of one layout and object count, the published rows and the paired
+    difference beneath."""
+    lines = ["", f"## {layout}, {objects} objects", ""]
+    body = []
+    for k, c in cells.items():
+        if k[2] != layout or k[3] != objects:
+            continue
+        body.append(
+            [
+                f"{c['method']}, {c['planner']}",
+                str(c["runs"]),
+                _rate(c["gsr"], c["gsr_ci95"], c["attempts"], "rounds"),
+                _rate(c["dr"], c["dr_ci95"], c["objects_present"], "objects"),
+                _rate(c["gsr_executed"], c["gsr_executed_ci95"], c["executed"], "grasps"),
+                _pm(c["gsr_run_mean"], c["gsr_run_sd"]),
+                _pm(c["dr_run_mean"], c["dr_run_sd"]),
+                str(c["knocked_off"]),
+                f"{_secs(c['round_s_median'])} / {_secs(c['round_s_max'])}",
+                _secs(c["episodes_per_round"]),
+            ]
+        )
+    if objects == DEFAULT_OBJECTS:
+        for name, per_layout in PUBLISHED.items():
+            if layout in per_layout:
+                g, gs, d, ds = per_layout[layout]
                 body.append(
-                    [
-                        f"{c['method']}, {c['planner']}",
-                        str(c["runs"]),
-                        _rate(c["gsr"], c["gsr_ci95"], c["attempts"], "rounds"),
-                        _rate(c["dr"], c["dr_ci95"], c["objects_present"], "objects"),
-                        _rate(c["gsr_executed"], c["gsr_executed_ci95"], c["executed"], "grasps"),
-                        _pm(c["gsr_run_mean"], c["gsr_run_sd"]),
-                        _pm(c["dr_run_mean"], c["dr_run_sd"]),
-                        str(c["knocked_off"]),
-                        f"{_secs(c['round_s_median'])} / {_secs(c['round_s_max'])}",
-                        _secs(c["episodes_per_round"]),
-                    ]
-                )
-            if objects == DEFAULT_OBJECTS:
-                for name, per_layout in PUBLISHED.items():
-                    if layout in per_layout:
-                        g, gs, d, ds = per_layout[layout]
-                        body.append(
-                            [f"{name} (published)", "–", "–", "–", "–", f"{g:g} ± {gs:g}",
-                             f"{d:g} ± {ds:g}", "–", "–", "–"]
-                        )  # fmt: skip
-            lines += _md(
-                [
-                    "Method, planner",
-                    "runs",
-                    "GSR % pooled",
-                    "DR % pooled",
-                    "GSR % of executed grasps",
-                    "GSR % mean ± sd",
-                    "DR % mean ± sd",
-                    "knocked off",
-                    "round s median / max",
-                    "episodes / round",
-                ],
-                body,
-            )
-            lines += _paired(groups, layout, objects, paired_difference_interval)
-    lines += ["", "## How the failed rounds ended, and why runs stopped", ""]
+                    [f"{name} (published)", "–", "–", "–", "–", f"{g:g} ± {gs:g}",
+                     f"{d:g} ± {ds:g}", "–", "–", "–"]
+                )  # fmt: skip
+    lines += _md(
+        [
+            "Method, planner",
+            "runs",
+            "GSR % pooled",
+            "DR % pooled",
+            "GSR % of executed grasps",
+            "GSR % mean ± sd",
+            "DR % mean ± sd",
+            "knocked off",
+            "round s median / max",
+            "episodes / round",
+        ],
+        body,
+    )
+    lines += _paired(groups, layout, objects, paired_difference_interval)
+    return lines
+
+
+def _failures_table(metrics: dict[CellKey, dict[str, Any]]) -> list[str]:
+    """How the failed rounds of each cell ended, and why its runs stopped."""
+    lines = ["", "## How the failed rounds ended, and why runs stopped", ""]
     body = []
     for k, m in metrics.items():
         fails = ", ".join(f"{s} {n}" for s, n in m["failed_rounds"].items()) or "–"
@@ -507,10 +532,13 @@ def tables_md(rows: Sequence[dict[str, Any]]) -> str:
         "Grasps executed in failed rounds: empty_grasp (closed on nothing: the grasp missed the "
         "object or it had moved), slipped (lost during the lift), motion_failed (the approach "
         "was blocked by something the cloud did not show, or the path had no IK).",
-        "",
-        "## Rounds by the kind of their target (successes / rounds)",
-        "",
     ]
+    return lines
+
+
+def _kinds_table(metrics: dict[CellKey, dict[str, Any]]) -> list[str]:
+    """Successes / rounds of each cell by the kind of the round's target."""
+    lines = ["", "## Rounds by the kind of their target (successes / rounds)", ""]
     kinds = sorted({k for m in metrics.values() for k in m["rounds_by_kind"]})
     body = []
     for k, m in metrics.items():
@@ -519,8 +547,14 @@ def tables_md(rows: Sequence[dict[str, Any]]) -> str:
             [f"{k[0]}, {k[1]}", f"{k[2]}, {k[3]}"]
             + [f"{rk[x]['successes']}/{rk[x]['rounds']}" if x in rk else "–" for x in kinds]
         )
-    lines += _md(["Method, planner", "scene", *kinds], body)
-    lines += [
+    return lines + _md(["Method, planner", "scene", *kinds], body)
+
+
+def _backends_and_runs(
+    cells: dict[CellKey, dict[str, Any]], metrics: dict[CellKey, dict[str, Any]]
+) -> list[str]:
+    """The round statuses' legend, the backends and target choosers, and the runs counted."""
+    lines = [
         "",
         "Round statuses: the episode's own (graspview.episode.EpisodeStatus: grasp_failed, "
         "no_grasp, no_feasible_grasp, target_not_found, ...), or wrong_object (lifted something "
@@ -548,7 +582,7 @@ def tables_md(rows: Sequence[dict[str, Any]]) -> str:
         + ". Round times exclude scene generation and report writing; they are wall times on "
         "the machine that ran the bench, with --workers runs sharing its cores.",
     ]  # fmt: skip
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def _paired(
@@ -581,7 +615,6 @@ def _paired(
 
 def report_clear(out: Path, rows: list[dict[str, Any]] | None = None) -> list[Path]:
     """Write summary.json, metrics.json and tables.md of the clear protocol from ``out``'s rows."""
-    from graspview.bench.report import _finite
     from graspview.bench.runner import EPISODES_FILE, read_rows
 
     out = Path(out)
@@ -591,78 +624,7 @@ def report_clear(out: Path, rows: list[dict[str, Any]] | None = None) -> list[Pa
     groups = group_runs(rows)
     summary = {"protocol": PROTOCOL, "cells": [cell_summary(g) for g in groups.values()]}
     metrics = {"protocol": PROTOCOL, "cells": [cell_metrics(g) for g in groups.values()]}
-    (out / "summary.json").write_text(json.dumps(_finite(summary), indent=2))
-    (out / "metrics.json").write_text(json.dumps(_finite(metrics), indent=2))
+    (out / "summary.json").write_text(json.dumps(finite_json(summary), indent=2))
+    (out / "metrics.json").write_text(json.dumps(finite_json(metrics), indent=2))
     (out / "tables.md").write_text(tables_md(rows))
     return [out / "summary.json", out / "metrics.json", out / "tables.md"]
-
-
-# ------------------------------------------------------------------------------------------- CLI
-
-
-def bench_clear_command(
-    *,
-    layouts: Sequence[str] = LAYOUTS,
-    objects: int = DEFAULT_OBJECTS,
-    rounds: int | None = None,
-    trials: int = DEFAULT_TRIALS,
-    workers: int = 1,
-    out: Path = Path("bench-out/clear"),
-    seed: int = 0,
-    methods: Sequence[str] = tuple(METHOD_NAMES),
-    planners: Sequence[str] = PLANNERS,
-    query: str = "everything",
-    overrides: dict[str, Any] | None = None,
-    policy: str = GRASPABLE,
-    engine: str = "local",
-    ray_address: str | None = None,
-    progress: bool = True,
-    quiet: bool = False,
-    episode_fn: Any = None,
-) -> int:
-    """Run the grid, then write its tables; re-running with the same ``out`` resumes. Returns 1
-    when a round crashed (a bug, not a result), else 0."""
-    from rich.console import Console
-
-    from graspview.bench.runner import EPISODES_FILE, read_rows, run_tasks
-    from graspview.clear import ClearInputError
-    from graspview.outputs import check_output_dir
-    from graspview.sim.clutter import check_layout
-
-    console = Console(stderr=True, quiet=quiet)
-    check_output_dir(out)
-    for layout in layouts:
-        try:
-            check_layout(layout)
-        except ValueError as exc:
-            raise ClearInputError(str(exc)) from exc
-    tasks = clear_tasks(
-        trials, base_seed=seed, layouts=layouts, objects=objects, rounds=rounds,
-        methods=methods, planners=planners, query=query, overrides=overrides, policy=policy,
-    )  # fmt: skip
-    out = Path(out)
-    t0 = time.perf_counter()
-    stats = run_tasks(
-        tasks,
-        out,
-        workers=workers,
-        engine=engine,
-        episode_fn=episode_fn or clear_episode_fn(out),
-        progress=progress and not quiet,
-        ray_address=ray_address,
-        description=PROTOCOL,
-    )
-    written = report_clear(out)
-    console.print(
-        f"clear: {stats.ran} runs run, {stats.skipped} resumed, of {stats.total}, in "
-        f"{time.perf_counter() - t0:.0f} s\n" + "\n".join(f"wrote {p}" for p in written)
-    )
-    crashed = [
-        row["key"]
-        for row in read_rows(out / EPISODES_FILE)
-        if (row.get("result") or {}).get("status") == "error"
-    ]
-    if crashed:
-        console.print(f"[red]{len(crashed)} run(s) had crashed rounds[/red], e.g. {crashed[:3]}")
-        return 1
-    return 0

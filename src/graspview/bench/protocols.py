@@ -45,15 +45,12 @@ Choices the paper leaves open, and why:
 
 from __future__ import annotations
 
-import hashlib
 import math
-from dataclasses import dataclass, field, fields, replace
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
+from graspview.bench.episode_task import EpisodeTask, derive_seed
 from graspview.demo import DemoOptions
-
-if TYPE_CHECKING:
-    from graspview.clear import ClearOptions
 
 PROTOCOLS: tuple[str, ...] = (
     "objects", "nbv", "distance", "alignment", "scorers", "ladder", "clear",
@@ -130,27 +127,6 @@ class Cell:
         return ",".join(f"{k}={v}" for k, v in self.factors)
 
 
-@dataclass(frozen=True)
-class EpisodeTask:
-    """One episode to run: the unit the runner schedules, keyed for resumption."""
-
-    key: str
-    protocol: str
-    cell_id: str
-    factors: dict[str, Any]
-    trial: int
-    seed: int
-    options: DemoOptions | ClearOptions  # ClearOptions: a clearing run (the clear protocol)
-    extra: dict[str, Any] = field(default_factory=dict)  # what varied by trial (target, level)
-
-
-def derive_seed(base_seed: int, protocol: str, scene: dict[str, Any], trial: int) -> int:
-    """A stable 31-bit seed from the base seed, protocol, scene factors and trial (no hash())."""
-    text = f"{base_seed}|{protocol}|" + "|".join(f"{k}={scene[k]}" for k in sorted(scene))
-    text += f"|trial={trial}"
-    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "big") & 0x7FFFFFFF
-
-
 def _geometry_factor(geometry: str) -> tuple[tuple[str, Any], ...]:
     # The default geometry adds no factor, so the cells the paper's tables read keep their ids.
     return () if geometry == GEOMETRIES[0] else (("geometry", geometry),)
@@ -164,80 +140,121 @@ def cells(
 ) -> list[Cell]:
     """The cells of ``protocol`` (not ``all``; see :func:`expand`). ``geometries``: the geometry
     backends of the ``objects`` and ``nbv`` RGB cells (RGB-D cells use the depth sensor)."""
-    from graspview.sim.objects import TARGETS
-
-    out: list[Cell] = []
     if protocol == "objects":
-        for geometry in geometries:
-            tag = _geometry_factor(geometry)
-            for occlusion in ("none", "occluded"):
-                for method, mode in METHOD_MODES.items():
-                    if tag and mode == "rgbd":
-                        continue  # no geometry backend in the RGB-D baseline
-                    options = DemoOptions(mode=mode, nbv=2, distance_m=0.5, geometry=geometry)
-                    for kind in TARGETS:
-                        factors = (("method", method), *tag, ("occlusion", occlusion))
-                        out.append(Cell(protocol, (*factors, ("object", kind)), options))
-    elif protocol == "nbv":
-        for geometry in geometries:
-            tag = _geometry_factor(geometry)
-            for budget in NBV_BUDGETS:
-                for level in NBV_LEVELS:
-                    mode = "sv" if budget == 0 else "mv"
-                    out.append(
-                        Cell(
-                            protocol,
-                            (("nbv", budget), *tag, ("occlusion", level), ("object", "*")),
-                            DemoOptions(mode=mode, nbv=budget, occlusion=level, geometry=geometry),
-                        )
-                    )
-    elif protocol == "distance":
-        for method, mode in DISTANCE_METHODS.items():
-            for d in DISTANCES_M:
-                out.append(
-                    Cell(
-                        protocol,
-                        (("method", method), ("distance_m", d), ("object", "*")),
-                        DemoOptions(mode=mode, nbv=2, occlusion="none", distance_m=d),
-                    )
-                )
-    elif protocol == "alignment":
-        for setting, scale in ALIGNMENT_SETTINGS.items():
-            out.append(
-                Cell(
-                    protocol,
-                    (("method", setting), ("occlusion", "medium"), ("object", "*")),
-                    DemoOptions(mode="mv", nbv=2, occlusion="medium", scale=scale),
-                )
-            )
-    elif protocol == "scorers":
-        for scorer in scorers:
-            out.append(
-                Cell(
-                    protocol,
-                    (("scorer", scorer), ("occlusion", "hard"), ("object", "*")),
-                    DemoOptions(mode="mv", nbv=2, occlusion="hard", scorer=scorer),
-                )
-            )
-    elif protocol == "ladder":
-        for level, share in LADDER_LEVELS.items():
-            for rung, changes in LADDER_RUNGS.items():
-                out.append(
-                    Cell(
-                        protocol,
-                        (("rung", rung), ("occlusion", level), ("object", "*")),
-                        replace(DemoOptions(occlusion=level), **changes),
-                        trial_share=share,
-                        fixed=frozenset(changes),
-                    )
-                )
-    elif protocol == CLEAR:
+        return _objects_cells(geometries)
+    if protocol == "nbv":
+        return _nbv_cells(geometries)
+    if protocol == "distance":
+        return _distance_cells()
+    if protocol == "alignment":
+        return _alignment_cells()
+    if protocol == "scorers":
+        return _scorers_cells(scorers)
+    if protocol == "ladder":
+        return _ladder_cells()
+    if protocol == CLEAR:
         raise ValueError(
             "the clear protocol runs clearing runs, not episode cells: see graspview.bench.clear"
         )
-    else:
-        known = ", ".join((*PROTOCOLS, ALL))
-        raise ValueError(f"unknown protocol {protocol!r}; known: {known}")
+    known = ", ".join((*PROTOCOLS, ALL))
+    raise ValueError(f"unknown protocol {protocol!r}; known: {known}")
+
+
+def _objects_cells(geometries: tuple[str, ...]) -> list[Cell]:
+    """Table I: each geometry x occlusion x method x target."""
+    from graspview.sim.objects import TARGETS
+
+    protocol = "objects"
+    out: list[Cell] = []
+    for geometry in geometries:
+        tag = _geometry_factor(geometry)
+        for occlusion in ("none", "occluded"):
+            for method, mode in METHOD_MODES.items():
+                if tag and mode == "rgbd":
+                    continue  # no geometry backend in the RGB-D baseline
+                options = DemoOptions(mode=mode, nbv=2, distance_m=0.5, geometry=geometry)
+                for kind in TARGETS:
+                    factors = (("method", method), *tag, ("occlusion", occlusion))
+                    out.append(Cell(protocol, (*factors, ("object", kind)), options))
+    return out
+
+
+def _nbv_cells(geometries: tuple[str, ...]) -> list[Cell]:
+    """Table II: each geometry x NBV budget x occlusion level, the targets in turn."""
+    protocol = "nbv"
+    out: list[Cell] = []
+    for geometry in geometries:
+        tag = _geometry_factor(geometry)
+        for budget in NBV_BUDGETS:
+            for level in NBV_LEVELS:
+                mode = "sv" if budget == 0 else "mv"
+                out.append(
+                    Cell(
+                        protocol,
+                        (("nbv", budget), *tag, ("occlusion", level), ("object", "*")),
+                        DemoOptions(mode=mode, nbv=budget, occlusion=level, geometry=geometry),
+                    )
+                )
+    return out
+
+
+def _distance_cells() -> list[Cell]:
+    """Table III: each method x working distance, no occlusion, the targets in turn."""
+    out: list[Cell] = []
+    for method, mode in DISTANCE_METHODS.items():
+        for d in DISTANCES_M:
+            out.append(
+                Cell(
+                    "distance",
+                    (("method", method), ("distance_m", d), ("object", "*")),
+                    DemoOptions(mode=mode, nbv=2, occlusion="none", distance_m=d),
+                )
+            )
+    return out
+
+
+def _alignment_cells() -> list[Cell]:
+    """Table IV: lambda fixed at 1 vs recovered, MV on medium occlusion."""
+    out: list[Cell] = []
+    for setting, scale in ALIGNMENT_SETTINGS.items():
+        out.append(
+            Cell(
+                "alignment",
+                (("method", setting), ("occlusion", "medium"), ("object", "*")),
+                DemoOptions(mode="mv", nbv=2, occlusion="medium", scale=scale),
+            )
+        )
+    return out
+
+
+def _scorers_cells(scorers: tuple[str, ...]) -> list[Cell]:
+    """Each view scorer, MV on hard occlusion."""
+    out: list[Cell] = []
+    for scorer in scorers:
+        out.append(
+            Cell(
+                "scorers",
+                (("scorer", scorer), ("occlusion", "hard"), ("object", "*")),
+                DemoOptions(mode="mv", nbv=2, occlusion="hard", scorer=scorer),
+            )
+        )
+    return out
+
+
+def _ladder_cells() -> list[Cell]:
+    """Each occlusion level x rung of the ladder, a level's share of the trials."""
+    out: list[Cell] = []
+    for level, share in LADDER_LEVELS.items():
+        for rung, changes in LADDER_RUNGS.items():
+            out.append(
+                Cell(
+                    "ladder",
+                    (("rung", rung), ("occlusion", level), ("object", "*")),
+                    replace(DemoOptions(occlusion=level), **changes),
+                    trial_share=share,
+                    fixed=frozenset(changes),
+                )
+            )
     return out
 
 
