@@ -9,14 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from graspview.alignment import (
-    fit_scale,
-    pose_errors,
-    predict_base_cam,
-    recover_scale,
-)
+from graspview.alignment import pose_errors
 from graspview.errors import DegenerateMotionError
 from graspview.geometry import axis_angle_to_matrix, inv_pose, make_pose
+from graspview.geometry.motion_scale import fit_scale, predict_base_cam, recover_scale
 
 
 def random_rotation(rng, max_angle):

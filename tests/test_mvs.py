@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from graspview.alignment import fit_scale
+from graspview.geometry.motion_scale import fit_scale
 from graspview.geometry.se3 import axis_angle_to_matrix, inv_pose, make_pose, rot_y
 from graspview.perception.base import InvalidImageError, ReconstructionHints
 from graspview.perception.mvs import (

@@ -57,7 +57,7 @@ def test_real_views_depth_error_and_completeness(shelf) -> None:
 
 
 def test_real_views_metric_frames_check_against_kinematics(shelf) -> None:
-    from graspview.alignment import fit_scale
+    from graspview.geometry.motion_scale import fit_scale
 
     folder, idx, result = shelf
     fit = fit_scale(folder.T_base_cam[idx], result.reconstruction.T_cam_model)

@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from graspview.alignment.pose_metrics import pose_errors
 from graspview.alignment.refine import ReferenceCloud, RefineConfig, RefineResult, refine_view
-from graspview.alignment.scale import predict_base_cam
+from graspview.geometry.motion_scale import predict_base_cam
 from graspview.geometry.se3 import inv_pose, transform_points
 from graspview.perception.base import Reconstruction, confident_pixels
 from graspview.pointcloud.fusion import DepthView, FusionConfig, fuse_depth_views

@@ -115,7 +115,7 @@ def scale_recovery_experiment(
     scale from the two kinematic camera poses. The truth is the emulator's normalisation distance.
     """
     from graspview.active.candidates import conical_candidates
-    from graspview.alignment import recover_scale
+    from graspview.geometry.motion_scale import recover_scale
     from graspview.perception.base import ReconstructionHints
     from graspview.perception.emulated import EmulatedGeometry
 

@@ -11,7 +11,8 @@ Two paths, as in the paper:
   full-density scene cloud.
 - **RGB-only** (several ``--rgb`` with ``--poses``): a reconstruction backend from the registry
   (``--geometry``, VGGT semantics: the first image is the model frame), metric scale from the poses
-  (:func:`graspview.alignment.fit_scale`, the paper's online metric alignment) unless the backend is
+  (:func:`graspview.geometry.motion_scale.fit_scale`, the paper's online metric alignment) unless
+  the backend is
   metric, the target segmented in the reference (first) view from the prompt and in every other
   view from that mask carried there through the poses and the reconstruction's depth
   (:mod:`graspview.perception.prompt_transfer`; ``segment_views="reference"``: the reference view
@@ -418,7 +419,8 @@ class _Scale:
 def _metric_scale(capture: Capture, recon: Any, timer: StageTimer) -> _Scale:
     """The reconstruction's metric scale from the poses (unless the model is metric), and a note
     when the reconstructed camera motion disagrees with them."""
-    from graspview.alignment import ScaleError, fit_scale, scale_for_reconstruction
+    from graspview.alignment import ScaleError, scale_for_reconstruction
+    from graspview.geometry.motion_scale import fit_scale
 
     assert capture.T_base_cam is not None
     notes: list[str] = []

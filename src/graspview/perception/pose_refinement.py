@@ -19,8 +19,8 @@ stereo came out nearly empty. This module fixes the poses, keeping the robot's m
 4. Otherwise a bundle adjustment (:func:`graspview.geometry.bundle.bundle_adjust`) moves every
    camera but the first, and the focal length, with the robot poses as a prior; then the
    relative translations are scaled so that the kinematic fit of
-   :func:`graspview.alignment.fit_scale` gives exactly lambda = 1: the metric scale stays the
-   robot's, as in the paper's online alignment.
+   :func:`graspview.geometry.motion_scale.fit_scale` gives exactly lambda = 1: the metric scale
+   stays the robot's, as in the paper's online alignment.
 
 Known limit (measured on the shelf views against the sensor): how deep the scene is couples to a
 rotation about the axis across each baseline, which the images pin down only from second-order
@@ -519,7 +519,7 @@ def _consistent_tracks(
 def _keep_metric_scale(T_in: FloatArray, result: BundleResult) -> tuple[FloatArray, FloatArray]:
     """The adjusted poses and points with the relative translations scaled so that the kinematic
     fit (the paper's online alignment) gives exactly lambda = 1."""
-    from graspview.alignment import fit_scale
+    from graspview.geometry.motion_scale import fit_scale
 
     T_out = result.T_base_cam
     T_cam_model = inv_pose(T_out) @ T_out[0]

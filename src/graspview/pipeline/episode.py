@@ -22,7 +22,6 @@ from graspview.active.nbv import NoFeasibleViewError, select_next_best_view
 from graspview.alignment import (
     ScaleError,
     pose_errors,
-    predict_base_cam,
     scale_for_reconstruction,
     table_plane_scale,
 )
@@ -38,6 +37,7 @@ from graspview.episode import (
     ViewRecord,
     ranked_grasp,
 )
+from graspview.geometry.motion_scale import predict_base_cam
 from graspview.geometry.se3 import inv_pose, transform_points
 from graspview.hardware.gripper import SupportPlane, points_in_gripper, support_band
 from graspview.perception.base import (
