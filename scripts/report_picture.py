@@ -15,7 +15,7 @@ from pathlib import Path
 from PIL import Image
 
 from graspview.commands.demo import demo_command
-from graspview.demo import DemoOptions
+from graspview.demo import DemoConfig
 from graspview.report.browser import screenshot
 
 
@@ -29,7 +29,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="graspview-report-picture-") as tmp:
         report = args.report
         if report is None:
-            demo_command(DemoOptions(), Path(tmp) / "demo", quiet=True)
+            demo_command(DemoConfig(), Path(tmp) / "demo", quiet=True)
             report = Path(tmp) / "demo" / "report.html"
         shot = screenshot(report, Path(tmp) / "page.png", args.width, args.height)
         # A 256-colour palette keeps the picture small in the repository; the page is mostly flat.

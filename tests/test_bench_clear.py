@@ -21,7 +21,7 @@ def _fake_run(options: CL.ClearOptions) -> dict:
 
     rng = random.Random(options.seed)
     names = [f"obj{i}" for i in range(options.objects)]
-    p = {"mv": 0.9, "sv": 0.6, "rgbd": 0.5}[options.pipeline.mode]
+    p = {"mv": 0.9, "sv": 0.6, "rgbd": 0.5}[options.episode.pipeline.mode]
     on = set(names)
     outcomes = {n: rng.random() for n in names}
 
@@ -71,7 +71,7 @@ def _fake_run(options: CL.ClearOptions) -> dict:
         present=tuple(names),
         matching=tuple(names),
         left=tuple(n for n in names if n in on),
-        backends={"geometry": "fake", "planner": options.pipeline.planner},
+        backends={"geometry": "fake", "planner": options.episode.pipeline.backends.planner},
         chooser="fake",
     )
     return result.to_dict()
@@ -85,17 +85,17 @@ def test_grid_and_paired_seeds() -> None:
     for t in tasks:
         by_scene.setdefault((t.factors["layout"], t.trial), set()).add(t.seed)
         assert t.options.seed == t.seed and t.options.objects == 5
-        assert t.options.pipeline.candidate_truth is False
+        assert t.options.episode.pipeline.nbv.candidate_truth is False
     assert all(len(s) == 1 for s in by_scene.values())  # every method clears the same scene
     assert len({next(iter(s)) for s in by_scene.values()}) == len(by_scene)
-    modes = {t.factors["method"]: t.options.pipeline.mode for t in tasks}
+    modes = {t.factors["method"]: t.options.episode.pipeline.mode for t in tasks}
     assert modes == {"GraspView (MV)": "mv", "GraspView (SV)": "sv", "RGB-D (SV)": "rgbd"}
     cgn = BC.clear_tasks(1, methods=("mv",), planners=("contact-graspnet",), layouts=("pile",))
-    assert [t.options.pipeline.planner for t in cgn] == ["contact-graspnet"]
+    assert [t.options.episode.pipeline.backends.planner for t in cgn] == ["contact-graspnet"]
     # overrides reach the episodes, except what a method fixes itself
     over = BC.clear_tasks(1, methods=("rgbd",), overrides={"fusion": "model", "mode": "mv"})
-    assert {t.options.pipeline.fusion for t in over} == {"model"}
-    assert {t.options.pipeline.mode for t in over} == {"rgbd"}
+    assert {t.options.episode.pipeline.fusion.mode for t in over} == {"model"}
+    assert {t.options.episode.pipeline.mode for t in over} == {"rgbd"}
     with pytest.raises(CL.ClearInputError, match="unknown method"):
         BC.clear_tasks(1, methods=("teleport",))
     with pytest.raises(CL.ClearInputError, match="unknown episode option"):

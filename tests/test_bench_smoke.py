@@ -8,6 +8,7 @@ from dataclasses import replace
 import pytest
 
 from graspview.bench import protocols as P
+from graspview.demo import with_flags
 from graspview.bench.runner import EPISODES_FILE, execute_task, read_rows
 
 
@@ -20,13 +21,13 @@ def _without_timings(result: dict) -> dict:
 def test_real_episode_is_deterministic(monkeypatch) -> None:
     # The premise of resuming and of Ray giving the local pool's results: same task, same row.
     monkeypatch.setenv("MUJOCO_GL", "egl")
-    task = next(t for t in P.tasks("distance", 1) if t.options.mode == "rgbd")
+    task = next(t for t in P.tasks("distance", 1) if t.options.pipeline.mode == "rgbd")
     first = execute_task(task)
     second = execute_task(task)
     assert first["harness_error"] is None, first["result"]["reason"]
     assert _without_timings(first["result"]) == _without_timings(second["result"])
     assert first["result"]["backends"]["geometry"].startswith("depth-sensor")
-    other = replace(task, options=replace(task.options, seed=task.seed + 1))
+    other = replace(task, options=with_flags(task.options, seed=task.seed + 1))
     assert execute_task(other)["result"]["scene"] != first["result"]["scene"]
 
 
@@ -35,7 +36,7 @@ def test_real_rgbd_cells_through_runner_and_report(tmp_path, monkeypatch) -> Non
     from graspview.bench.report import report_protocol
     from graspview.bench.runner import run_tasks
 
-    tasks = [t for t in P.tasks("distance", 1) if t.options.mode == "rgbd"][:2]
+    tasks = [t for t in P.tasks("distance", 1) if t.options.pipeline.mode == "rgbd"][:2]
     stats = run_tasks(tasks, tmp_path, progress=False)
     assert stats.ran == 2
     report_protocol("distance", tmp_path)

@@ -14,35 +14,35 @@ from graspview.bench import protocols as P
 from graspview.bench.report import bench_rows, report_protocol, summarize
 from graspview.bench.runner import EPISODES_FILE, ResumeMismatchError, read_rows, run_tasks
 from graspview.bench.stats import paired_difference_interval, wilson_interval
-from graspview.demo import DemoOptions
+from graspview.demo import DemoConfig, flag_value
 from graspview.episode import EpisodeResult, EpisodeStatus, ViewRecord
 
 
-def fake_episode(options: DemoOptions) -> dict:
+def fake_episode(options: DemoConfig) -> dict:
     """Deterministic in the seed; MV succeeds more than SV, so tables have structure. The row's
     ``result`` has the real record's shape (``EpisodeResult.to_dict``)."""
-    p = {"rgbd": 0.3, "sv": 0.5, "mv": 0.8}[options.mode]
+    p = {"rgbd": 0.3, "sv": 0.5, "mv": 0.8}[options.pipeline.mode]
     success = (options.seed % 1000) / 1000 < p
     pose = np.eye(4).tolist()
     return EpisodeResult(
         status=EpisodeStatus.SUCCESS if success else EpisodeStatus.GRASP_FAILED,
         reason="fake",
         query=options.query,
-        mode=options.mode,
-        backends={"geometry": "fake", "scorer": options.scorer},
-        nbv_count=options.nbv if options.mode == "mv" else 0,
+        mode=options.pipeline.mode,
+        backends={"geometry": "fake", "scorer": options.pipeline.backends.scorer},
+        nbv_count=options.pipeline.nbv.budget if options.pipeline.mode == "mv" else 0,
         views=(
             ViewRecord(0, "initial", pose, true_visible_fraction=0.2),
             ViewRecord(1, "nbv", pose, true_visible_fraction=0.7),
         ),
-        scale=1.0 if options.scale == "fixed" else 0.9,
+        scale=1.0 if options.pipeline.scale.source == "fixed" else 0.9,
         scale_true=0.9,
         pose_errors={"rot_deg_median": 1.0, "trans_m_median": 0.01},
         timings_ms={"capture": 10.0, "plan": 5.0, "total": 15.0},
     ).to_dict()
 
 
-def interrupting_episode(options: DemoOptions) -> dict:
+def interrupting_episode(options: DemoConfig) -> dict:
     if options.seed % 3 == 0:
         raise KeyboardInterrupt  # not an Exception: escapes the runner like Ctrl-C
     return fake_episode(options)
@@ -100,15 +100,15 @@ def test_seeds_are_paired_and_stable() -> None:
     assert len({t.key for t in tasks}) == len(tasks)
     assert [t.seed for t in P.tasks("objects", 2)] == [t.seed for t in tasks]
     assert {t.seed for t in P.tasks("objects", 2, base_seed=1)}.isdisjoint({t.seed for t in tasks})
-    occluded = [t.options.occlusion for t in tasks if t.factors["occlusion"] == "occluded"]
+    occluded = [t.options.scene.occlusion for t in tasks if t.factors["occlusion"] == "occluded"]
     assert set(occluded) == {"medium", "hard"}
 
 
 def test_protocol_grids() -> None:
     assert len(P.cells("nbv")) == 24  # emulated and mvs
-    assert {c.options.mode for c in P.cells("nbv") if c.factor_dict["nbv"] == 0} == {"sv"}
+    assert {c.options.pipeline.mode for c in P.cells("nbv") if c.factor_dict["nbv"] == 0} == {"sv"}
     assert len(P.cells("distance")) == 6
-    assert [c.options.scale for c in P.cells("alignment")] == ["fixed", "auto"]
+    assert [c.options.pipeline.scale.source for c in P.cells("alignment")] == ["fixed", "auto"]
     assert [c.factor_dict["scorer"] for c in P.cells("scorers")] == [
         "random",
         "heuristic",
@@ -173,7 +173,7 @@ def test_resume_refuses_changed_options(tmp_path) -> None:
 
 
 def test_harness_failures_are_recorded_not_counted(tmp_path) -> None:
-    def broken(options: DemoOptions) -> dict:
+    def broken(options: DemoConfig) -> dict:
         from graspview.sim.scene import SceneGenerationError
 
         raise SceneGenerationError("no scene", "reach", {"reach": 3})
@@ -271,25 +271,25 @@ def test_ladder_rungs_run_the_same_scenes_and_hard_gets_the_full_count() -> None
     assert all(len(seeds) == 1 for seeds in by_trial.values())  # every rung: the same scene
     rungs = {t.factors["rung"]: t.options for t in hard if t.trial == 0}
     default = rungs[P.DEFAULT_RUNG]
-    assert (default.mode, default.nbv, default.fusion, default.geometry_noise) == (
+    assert tuple(flag_value(default, f) for f in ("mode", "nbv", "fusion", "geometry_noise")) == (
         "mv",
         2,
         "kinematic",
         "default",
     )
-    assert rungs["model fusion (the paper's)"].fusion == "model"
-    assert rungs["privileged planner (true surfaces, SV)"].planner_input == "truth"
-    assert rungs["mvs geometry (posed stereo)"].geometry == "mvs"
+    assert flag_value(rungs["model fusion (the paper's)"], "fusion") == "model"
+    assert flag_value(rungs["privileged planner (true surfaces, SV)"], "planner_input") == "truth"
+    assert flag_value(rungs["mvs geometry (posed stereo)"], "geometry") == "mvs"
 
 
 def test_overrides_apply_where_a_cell_does_not_fix_the_option() -> None:
     tasks = P.tasks("ladder", 1, overrides={"fusion": "model", "planner": "contact-graspnet"})
     opts = {t.factors["rung"]: t.options for t in tasks if t.factors["occlusion"] == "hard"}
-    assert opts[P.DEFAULT_RUNG].fusion == "model"
-    assert opts["kinematic fusion + refinement"].fusion == "model"
-    assert all(o.planner == "contact-graspnet" for o in opts.values())
+    assert flag_value(opts[P.DEFAULT_RUNG], "fusion") == "model"
+    assert flag_value(opts["kinematic fusion + refinement"], "fusion") == "model"
+    assert all(flag_value(o, "planner") == "contact-graspnet" for o in opts.values())
     objects = P.tasks("objects", 1, overrides={"fusion_refine": False})
-    assert all(not t.options.fusion_refine for t in objects)
+    assert all(not flag_value(t.options, "fusion_refine") for t in objects)
     with pytest.raises(ValueError, match="unknown episode option"):
         P.tasks("objects", 1, overrides={"fusoin": "model"})
 

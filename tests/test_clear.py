@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from graspview import clear as CL
-from graspview.demo import DemoOptions
-from graspview.errors import GraspViewError
+from graspview.demo import demo_config
+from graspview.errors import GraspViewError, UsageError
 
 # ---------------------------------------------------------------------------------- queries
 
@@ -269,14 +269,21 @@ def test_round_records_round_trip() -> None:
         ({"objects": 0}, "at least 1 object"),
         ({"max_rounds": 0}, "max_rounds"),
         ({"policy": "closest"}, "policy"),
-        ({"pipeline": DemoOptions(planner="magic")}, "unknown planner backend"),
-        ({"pipeline": DemoOptions(geometry_noise="loud")}, "geometry_noise"),
-        ({"pipeline": DemoOptions(mode="mv", nbv=0)}, "nbv_budget"),
+        ({"episode": demo_config(planner="magic")}, "unknown planner backend"),
     ],
 )
 def test_bad_options_are_typed_errors(kwargs, match) -> None:
     with pytest.raises(CL.ClearInputError, match=match):
         CL.ClearOptions(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("flags", "match"),
+    [({"geometry_noise": "loud"}, "geometry_noise"), ({"mode": "mv", "nbv": 0}, "--nbv")],
+)
+def test_bad_episode_settings_are_refused_when_the_configuration_is_built(flags, match) -> None:
+    with pytest.raises(UsageError, match=match):
+        demo_config(**flags)
 
 
 def test_run_refuses_before_generating_anything(monkeypatch) -> None:
@@ -289,7 +296,7 @@ def test_run_refuses_before_generating_anything(monkeypatch) -> None:
     with pytest.raises(CL.UnknownQueryError):
         CL.run_clear(CL.ClearOptions(query="the spaceship"))
     with pytest.raises(CL.ClearInputError, match="grabcut"):
-        CL.run_clear(CL.ClearOptions(pipeline=DemoOptions(segmentation="grabcut")))
+        CL.run_clear(CL.ClearOptions(episode=demo_config(segmentation="grabcut")))
 
 
 # -------------------------------------------------------------------- the simulated table
@@ -326,9 +333,9 @@ def _push(system, robot, query, scene):
     return EpisodeResult(EpisodeStatus.GRASP_FAILED, "fake: pushed it", query, "mv", {})
 
 
-FAST = DemoOptions(mode="sv", nbv=0, candidate_truth=False)
+FAST = demo_config(mode="sv", nbv=0, candidate_truth=False)
 # The fakes move no gripper: with the graspable policy each round would pass to the next object.
-ONE = {"policy": CL.LARGEST, "pipeline": FAST}
+ONE = {"policy": CL.LARGEST, "episode": FAST}
 
 
 def test_sim_table_judges_by_the_truth() -> None:

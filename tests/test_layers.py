@@ -177,8 +177,54 @@ def test_the_checker_sees_an_upward_import(tmp_path: Path) -> None:
     assert LAYER_OF[package_of("graspview.pipeline")] > LAYER_OF[package_of("graspview.geometry.x")]
 
 
+def _defined_names(path: Path) -> set[str]:
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            for t in targets:
+                for n in ast.walk(t):
+                    if isinstance(n, ast.Name):
+                        names.add(n.id)
+        elif isinstance(node, ast.ImportFrom):
+            names.update(a.asname or a.name for a in node.names)
+        elif isinstance(node, ast.Import):
+            names.update((a.asname or a.name).split(".")[0] for a in node.names)
+    return names
+
+
+def stale_imports() -> list[str]:
+    """``from graspview.x import name`` where x defines no ``name`` (and has no submodule of that
+    name): lazy imports inside functions fail only when the function runs, so check them all."""
+    known = modules()
+    defined = {name: _defined_names(path) for name, path in known.items()}
+    bad = []
+    for module, path in sorted(known.items()):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if not isinstance(node, ast.ImportFrom) or node.level or not node.module:
+                continue
+            if not node.module.startswith("graspview") or node.module not in known:
+                if node.module.startswith("graspview"):
+                    bad.append(f"{module}:{node.lineno} imports from missing {node.module}")
+                continue
+            for alias in node.names:
+                if alias.name not in defined[node.module] and (
+                    f"{node.module}.{alias.name}" not in known
+                ):
+                    bad.append(f"{module}:{node.lineno} {node.module} has no {alias.name}")
+    return bad
+
+
+def test_every_import_names_something_that_exists() -> None:
+    assert stale_imports() == []
+
+
 if __name__ == "__main__":
     for line in upward_imports():
         print(line)
     for circle in import_circles():
         print("circle:", " <-> ".join(circle))
+    for line in stale_imports():
+        print("stale:", line)

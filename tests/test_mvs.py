@@ -297,10 +297,10 @@ def test_sim_stereo_pair_quality(monkeypatch) -> None:
 
 def test_pipeline_with_mvs_labels_the_stereo_start_and_checks_lambda(monkeypatch) -> None:
     monkeypatch.setenv("MUJOCO_GL", "egl")
-    from graspview.demo import DemoOptions, run_episode
+    from graspview.demo import demo_config, run_episode
 
     result, _ = run_episode(
-        DemoOptions(query="the mango", mode="sv", occlusion="none", geometry="mvs", seed=4)
+        demo_config(query="the mango", mode="sv", occlusion="none", geometry="mvs", seed=4)
     )
     assert [v.role for v in result.views][:2] == ["initial", "stereo"]
     assert result.backends["geometry"].startswith("mvs")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from graspview.commands.demo import demo_command
-from graspview.demo import DemoOptions, run_episode, target_kind_for_query
+from graspview.demo import demo_config, run_episode, target_kind_for_query
 from graspview.episode import EpisodeStatus
 from graspview.pipeline import BackendsConfig, GraspView, NBVConfig, PipelineConfig
 from graspview.robots.base import MotionResult, MotionStatus
@@ -59,7 +59,7 @@ def test_config_rejects_bad_modes() -> None:
 
 
 def test_mv_demo_writes_labelled_result_and_report(tmp_path: Path, capsys) -> None:
-    code = demo_command(DemoOptions(seed=0), tmp_path)
+    code = demo_command(demo_config(seed=0), tmp_path)
     assert code == 0
     terminal = " ".join(capsys.readouterr().err.split())
     result = json.loads((tmp_path / "result.json").read_text())
@@ -151,7 +151,7 @@ def test_robot_without_ik_ends_no_feasible_view() -> None:
 
 
 def test_rgbd_baseline_at_30cm_fails_for_lack_of_depth() -> None:
-    result, _ = run_episode(DemoOptions(mode="rgbd", occlusion="none", distance_m=0.30, seed=0))
+    result, _ = run_episode(demo_config(mode="rgbd", occlusion="none", distance_m=0.30, seed=0))
     assert result.status is EpisodeStatus.NO_VALID_DEPTH, result.reason
     assert result.backends["geometry"].startswith("depth-sensor")
     assert result.attempts == ()
@@ -163,7 +163,7 @@ def test_mv_beats_sv_under_hard_occlusion() -> None:
     wins = {"mv": 0, "sv": 0}
     for mode in wins:
         for seed in seeds:
-            result, _ = run_episode(DemoOptions(mode=mode, occlusion="hard", seed=seed))
+            result, _ = run_episode(demo_config(mode=mode, occlusion="hard", seed=seed))
             assert result.status is not EpisodeStatus.ERROR, result.reason
             wins[mode] += result.success
     assert wins["mv"] - wins["sv"] >= 2, wins

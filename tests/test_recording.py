@@ -313,9 +313,9 @@ def test_unknown_recording_is_refused_by_the_command(tmp_path: Path) -> None:
 
 
 def test_demo_records_when_asked(tmp_path: Path) -> None:
-    from graspview.demo import DemoOptions, run_episode
+    from graspview.demo import demo_config, run_episode
 
-    result, _ = run_episode(DemoOptions(mode="sv", record_dir=tmp_path / "rec"))
+    result, _ = run_episode(demo_config(mode="sv"), record_dir=tmp_path / "rec")
     rec = Recording.open(tmp_path / "rec")
     assert rec.complete and rec.result is not None
     assert rec.result["status"] == result.status.value

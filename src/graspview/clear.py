@@ -55,7 +55,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from graspview.demo import DemoOptions
+from graspview.demo import DemoConfig
 from graspview.errors import GraspViewError
 
 if TYPE_CHECKING:
@@ -236,11 +236,11 @@ def object_query(kind: str, colour: str = "") -> str:
 
 @dataclass(frozen=True)
 class ClearOptions:
-    """One clear run. ``pipeline``: the episode settings (mode, NBV budget, backends, noise,
-    fusion, robot checks, ...); its ``query``, ``seed``, ``occlusion``, ``distance_m`` and
-    ``record_dir`` do not apply (each round names its own target and seed, the scene is a clutter
-    layout seen from the overview pose). ``max_rounds``: the attempt budget (None: 2 n + 1).
-    ``policy``, ``targets_per_round``: how a round picks its object (module docstring)."""
+    """One clear run. ``episode``: the episode settings (mode, NBV budget, backends, noise,
+    fusion, robot checks, ...); its ``query``, ``seed`` and ``scene`` do not apply (each round
+    names its own target and seed, the scene is a clutter layout seen from the overview pose).
+    ``max_rounds``: the attempt budget (None: 2 n + 1). ``policy``, ``targets_per_round``: how a
+    round picks its object (module docstring)."""
 
     layout: str = "packed"
     objects: int = 5
@@ -250,7 +250,7 @@ class ClearOptions:
     max_consecutive_failures: int = 2
     policy: str = GRASPABLE
     targets_per_round: int = TARGETS_PER_ROUND
-    pipeline: DemoOptions = field(default_factory=DemoOptions)
+    episode: DemoConfig = field(default_factory=DemoConfig)
 
     def __post_init__(self) -> None:
         from graspview.sim.clutter import check_layout
@@ -272,28 +272,20 @@ class ClearOptions:
             raise ClearInputError(
                 f"max_consecutive_failures must be >= 1, got {self.max_consecutive_failures}"
             )
-        if self.pipeline.record_dir is not None:
-            raise ClearInputError("recording (record_dir) is per episode: clear does not record")
         from graspview import registry
         from graspview.demo import pipeline_config
 
-        p = self.pipeline
+        backends = self.episode.pipeline.backends
         try:
-            pipeline_config(p, ())  # mode, NBV budget, scale, fusion, noise
-            for stage, name in (
-                ("geometry", p.geometry),
-                ("grounding", p.grounding),
-                ("segmentation", p.segmentation),
-                ("scorer", p.scorer),
-                ("planner", p.planner),
-            ):
-                registry.spec(stage, name)
+            pipeline_config(self.episode, ())  # the geometry noise
+            for stage in ("geometry", "grounding", "segmentation", "scorer", "planner"):
+                registry.spec(stage, getattr(backends, stage))
         except ValueError as exc:
             raise ClearInputError(f"episode settings: {exc}") from exc
-        if self.pipeline.robot_checks not in COLLISION_MODELS:
+        if self.episode.sim.robot_checks not in COLLISION_MODELS:
             raise ClearInputError(
                 f"robot_checks must be one of {COLLISION_MODELS}, "
-                f"got {self.pipeline.robot_checks!r}"
+                f"got {self.episode.sim.robot_checks!r}"
             )
 
     @property
@@ -703,10 +695,10 @@ class SimTable:
         self.options = options
         self.world = scene.world
         self.robot = scene.robot
-        self.robot.collision_model = options.pipeline.robot_checks
-        if options.pipeline.mode == "rgbd":
+        self.robot.collision_model = options.episode.sim.robot_checks
+        if options.episode.pipeline.mode == "rgbd":
             self.robot.depth_sensor = D455DepthModel()
-        self.chooser = make_chooser(options.pipeline.segmentation)
+        self.chooser = make_chooser(options.episode.pipeline.backends.segmentation)
         self.query = parse_clear_query(options.query)
         self.episode_fn = episode_fn
         self.on_artifacts = on_artifacts
@@ -757,9 +749,12 @@ class SimTable:
         overview = self._overview
         assert overview is not None
         before = {n: world.object_pose(n)[:3, 3].copy() for n in self.present()}
-        config = pipeline_config(
-            replace(opts.pipeline, query=target.query, seed=seed), world.objects
+        episode = replace(
+            opts.episode,
+            query=target.query,
+            pipeline=replace(opts.episode.pipeline, seed=seed),
         )
+        config = pipeline_config(episode, world.objects)
         system = GraspView(
             config,
             truth_visible_fraction=lambda T: visible_fraction(world, T, target.name),
@@ -943,7 +938,7 @@ class ClearResult:
                 "layout": self.options.layout,
                 "n_objects": self.options.objects,
                 "seed": self.options.seed,
-                "mode": self.options.pipeline.mode,
+                "mode": self.options.episode.pipeline.mode,
                 "objects_present": list(self.present),
                 "objects_matching": list(self.matching),
                 "removed": list(self.removed),
@@ -1081,7 +1076,7 @@ def run_clear(
     t0 = time.perf_counter()
     say = progress or (lambda message: None)
     query = parse_clear_query(options.query)
-    make_chooser(options.pipeline.segmentation)  # fail before generating anything
+    make_chooser(options.episode.pipeline.backends.segmentation)  # fail before generating
     say(f"generating a {options.layout} scene of {options.objects} objects (seed {options.seed})")
     try:
         scene = make_clutter_scene(options.layout, options.objects, options.seed)
@@ -1141,9 +1136,9 @@ def _backend_labels(options: ClearOptions) -> dict[str, str]:
     """Backend labels without building the backends (a run that ran no episode)."""
     from graspview import registry
 
-    p = options.pipeline
+    mode, p = options.episode.pipeline.mode, options.episode.pipeline.backends
     stages = {"grounding": p.grounding, "segmentation": p.segmentation, "planner": p.planner}
-    if p.mode != "rgbd":
+    if mode != "rgbd":
         stages |= {"geometry": p.geometry, "scorer": p.scorer}
     labels = {}
     for stage, name in stages.items():
@@ -1151,7 +1146,7 @@ def _backend_labels(options: ClearOptions) -> dict[str, str]:
             labels[stage] = registry.spec(stage, name).label
         except Exception:
             labels[stage] = name
-    if p.mode == "rgbd":
+    if mode == "rgbd":
         labels["geometry"] = "depth-sensor (d455-like)"
     return labels
 

@@ -194,6 +194,7 @@ REFINE_HELP = "kinematic fusion: a capped ICP of each view against the best view
 
 @app.command()
 def demo(
+    ctx: typer.Context,
     query: Annotated[str, typer.Option(help="Language query naming one of the eight targets.")] = (
         "the mango"
     ),
@@ -231,18 +232,33 @@ def demo(
         typer.Option("--record", help="Also record the episode to this folder (graspview replay)."),
     ] = None,
     quiet: Annotated[bool, typer.Option(help="No progress display.")] = False,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="Run the configuration in this file again: a result.json, or a JSON / TOML "
+            "file of the tree; options given on the command line override it.",
+        ),
+    ] = None,
 ) -> None:
     """The main job: one simulated episode end to end; writes result.json and report.html."""
-    from graspview.commands.demo import demo_command
-    from graspview.demo import DemoOptions
+    from graspview.commands.demo import DEMO_CLI_FLAGS, demo_command, demo_config_from_cli
 
-    options = DemoOptions(
-        query=query, mode=mode.value, nbv=nbv, occlusion=occlusion.value, distance_m=distance,
-        seed=seed, geometry=geometry, grounding=grounding, segmentation=segmentation,
-        scorer=scorer, planner=planner, scale=scale, record_dir=record, fusion=fusion.value,
-        fusion_refine=refine, robot_checks=robot_checks.value,
-    )  # fmt: skip
-    raise typer.Exit(demo_command(options, out, quiet=quiet))
+    values = {name: _plain(ctx.params[name]) for name in DEMO_CLI_FLAGS}
+    given = {name for name in DEMO_CLI_FLAGS if _on_command_line(ctx, name)}
+    episode = demo_config_from_cli(values, given, config)
+    raise typer.Exit(demo_command(episode, out, quiet=quiet, record_dir=record))
+
+
+def _plain(value: Any) -> Any:
+    """An option's value without its Enum wrapper."""
+    return value.value if isinstance(value, Enum) else value
+
+
+def _on_command_line(ctx: typer.Context, name: str) -> bool:
+    from click.core import ParameterSource
+
+    return ctx.get_parameter_source(name) is ParameterSource.COMMANDLINE
 
 
 class Layout(str, Enum):
@@ -252,6 +268,7 @@ class Layout(str, Enum):
 
 @app.command()
 def clear(
+    ctx: typer.Context,
     query: Annotated[
         str,
         typer.Option(
@@ -302,8 +319,8 @@ def clear(
     """Clear a simulated cluttered table: rounds of choose a target, GraspView episode, remove
     what was lifted; writes result.json and report.html (the VGN / GIGA clutter-removal rules)."""
     from graspview.clear import ClearInputError, ClearOptions
-    from graspview.commands.clear import clear_command
-    from graspview.demo import DemoOptions
+    from graspview.commands.clear import CLEAR_CLI_FLAGS, clear_command
+    from graspview.demo import demo_config
 
     try:
         options = ClearOptions(
@@ -314,12 +331,10 @@ def clear(
             max_rounds=rounds,
             max_consecutive_failures=max_failures,
             policy=policy,
-            pipeline=DemoOptions(
-                mode=mode.value, nbv=nbv, geometry=geometry, geometry_noise=geometry_noise,
-                grounding=grounding, segmentation=segmentation, scorer=scorer, planner=planner,
-                fusion=fusion.value, robot_checks=robot_checks.value,
+            episode=demo_config(
+                **{flag: _plain(ctx.params[name]) for name, flag in CLEAR_CLI_FLAGS.items()}
             ),
-        )  # fmt: skip
+        )
         code = clear_command(options, out, quiet=quiet, fresh=fresh)
     except ClearInputError as exc:
         typer.echo(f"error: {exc}", err=True)

@@ -172,7 +172,7 @@ def run_sim_perf(*, quick: bool = False, repeats: int = 7) -> dict[str, float]:
     """Simulator and episode figures: render rates at 640x480 from the demo's initial view, median
     scene generation time over seeded hard-occlusion scenes, median wall time of one physical
     scripted grasp attempt, and the wall time of one default ``graspview demo`` episode."""
-    from graspview.demo import DemoOptions, run_episode
+    from graspview.demo import DemoConfig, run_episode
     from graspview.sim.objects import TARGETS
     from graspview.sim.physics import bench_attempt
     from graspview.sim.scene import make_scene
@@ -207,7 +207,7 @@ def run_sim_perf(*, quick: bool = False, repeats: int = 7) -> dict[str, float]:
     results["grasp_attempt_s"] = float(np.median(attempt_times))
     if not quick:
         t0 = time.perf_counter()
-        run_episode(DemoOptions())
+        run_episode(DemoConfig())
         results["episode_mv_s"] = time.perf_counter() - t0
     return results
 

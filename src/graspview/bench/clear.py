@@ -38,14 +38,13 @@ import math
 import statistics
 from collections import Counter, defaultdict
 from collections.abc import Sequence
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from graspview.bench.episode_task import EpisodeTask, derive_seed
 from graspview.bench.stats import finite_json, paired_difference_interval, wilson_interval
 from graspview.clear import GRASPABLE, UNMOVED_ATTEMPTS, ClearOptions, options_key, run_clear
-from graspview.demo import DemoOptions
+from graspview.demo import DEMO_FLAGS, DemoConfig, with_flags
 
 PROTOCOL = "clear"
 LAYOUTS: tuple[str, ...] = ("packed", "pile")
@@ -103,8 +102,8 @@ def _options(
 ) -> ClearOptions:
     fixed = METHODS[method]
     own = {*fixed, "planner", "candidate_truth"}
-    pipeline = replace(
-        DemoOptions(),
+    episode = with_flags(
+        DemoConfig(),
         **{k: v for k, v in (overrides or {}).items() if k not in own},
         **fixed,
         planner=planner,
@@ -117,7 +116,7 @@ def _options(
         seed=seed,
         max_rounds=rounds,
         policy=policy,
-        pipeline=pipeline,
+        episode=episode,
     )
 
 
@@ -172,7 +171,7 @@ def clear_tasks(
         if m not in METHODS:
             known = ", ".join([*METHOD_NAMES, *METHODS])
             raise ClearInputError(f"unknown method {m!r}; known: {known}")
-    known_fields = set(DemoOptions.__dataclass_fields__)
+    known_fields = set(DEMO_FLAGS)
     unknown = set(overrides or {}) - known_fields
     if unknown:
         raise ClearInputError(f"unknown episode option(s) {sorted(unknown)}")

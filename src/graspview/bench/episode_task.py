@@ -11,7 +11,7 @@ import hashlib
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from graspview.demo import DemoOptions
+from graspview.demo import DemoConfig
 
 if TYPE_CHECKING:
     from graspview.clear import ClearOptions
@@ -27,7 +27,7 @@ class EpisodeTask:
     factors: dict[str, Any]
     trial: int
     seed: int
-    options: DemoOptions | ClearOptions  # ClearOptions: a clearing run (the clear protocol)
+    options: DemoConfig | ClearOptions  # ClearOptions: a clearing run (the clear protocol)
     extra: dict[str, Any] = field(default_factory=dict)  # what varied by trial (target, level)
 
 

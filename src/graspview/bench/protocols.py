@@ -46,11 +46,11 @@ Choices the paper leaves open, and why:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Any
 
 from graspview.bench.episode_task import EpisodeTask, derive_seed
-from graspview.demo import DemoOptions
+from graspview.demo import DEMO_FLAGS, DemoConfig, demo_config, with_flags
 
 PROTOCOLS: tuple[str, ...] = (
     "objects", "nbv", "distance", "alignment", "scorers", "ladder", "clear",
@@ -114,7 +114,7 @@ class Cell:
 
     protocol: str
     factors: tuple[tuple[str, Any], ...]
-    options: DemoOptions
+    options: DemoConfig
     trial_share: float = 1.0  # the cell runs ceil(trials * trial_share) trials
     fixed: frozenset[str] = frozenset()  # option names the cell sets itself (overrides skip them)
 
@@ -172,7 +172,7 @@ def _objects_cells(geometries: tuple[str, ...]) -> list[Cell]:
             for method, mode in METHOD_MODES.items():
                 if tag and mode == "rgbd":
                     continue  # no geometry backend in the RGB-D baseline
-                options = DemoOptions(mode=mode, nbv=2, distance_m=0.5, geometry=geometry)
+                options = demo_config(mode=mode, nbv=2, distance_m=0.5, geometry=geometry)
                 for kind in TARGETS:
                     factors = (("method", method), *tag, ("occlusion", occlusion))
                     out.append(Cell(protocol, (*factors, ("object", kind)), options))
@@ -192,7 +192,7 @@ def _nbv_cells(geometries: tuple[str, ...]) -> list[Cell]:
                     Cell(
                         protocol,
                         (("nbv", budget), *tag, ("occlusion", level), ("object", "*")),
-                        DemoOptions(mode=mode, nbv=budget, occlusion=level, geometry=geometry),
+                        demo_config(mode=mode, nbv=budget, occlusion=level, geometry=geometry),
                     )
                 )
     return out
@@ -207,7 +207,7 @@ def _distance_cells() -> list[Cell]:
                 Cell(
                     "distance",
                     (("method", method), ("distance_m", d), ("object", "*")),
-                    DemoOptions(mode=mode, nbv=2, occlusion="none", distance_m=d),
+                    demo_config(mode=mode, nbv=2, occlusion="none", distance_m=d),
                 )
             )
     return out
@@ -221,7 +221,7 @@ def _alignment_cells() -> list[Cell]:
             Cell(
                 "alignment",
                 (("method", setting), ("occlusion", "medium"), ("object", "*")),
-                DemoOptions(mode="mv", nbv=2, occlusion="medium", scale=scale),
+                demo_config(mode="mv", nbv=2, occlusion="medium", scale=scale),
             )
         )
     return out
@@ -235,7 +235,7 @@ def _scorers_cells(scorers: tuple[str, ...]) -> list[Cell]:
             Cell(
                 "scorers",
                 (("scorer", scorer), ("occlusion", "hard"), ("object", "*")),
-                DemoOptions(mode="mv", nbv=2, occlusion="hard", scorer=scorer),
+                demo_config(mode="mv", nbv=2, occlusion="hard", scorer=scorer),
             )
         )
     return out
@@ -250,7 +250,7 @@ def _ladder_cells() -> list[Cell]:
                 Cell(
                     "ladder",
                     (("rung", rung), ("occlusion", level), ("object", "*")),
-                    replace(DemoOptions(occlusion=level), **changes),
+                    demo_config(occlusion=level, **changes),
                     trial_share=share,
                     fixed=frozenset(changes),
                 )
@@ -278,14 +278,14 @@ def tasks(
 ) -> list[EpisodeTask]:
     """Every episode of ``protocol``, ordered trial-major so a partial run covers all cells.
 
-    ``overrides``: episode options (``DemoOptions`` fields) set in every cell except where the cell
-    fixes that option itself (a ladder rung's fusion mode, say).
+    ``overrides``: episode options (:data:`graspview.demo.DEMO_FLAGS`) set in every cell except
+    where the cell fixes that option itself (a ladder rung's fusion mode, say).
     """
     if protocol == CLEAR:
         from graspview.bench.clear import smoke_tasks
 
         return smoke_tasks(trials, base_seed=base_seed, overrides=overrides)
-    known = {f.name for f in fields(DemoOptions)}
+    known = set(DEMO_FLAGS)
     unknown = set(overrides or {}) - known
     if unknown:
         raise ValueError(f"unknown episode option(s) {sorted(unknown)}; known: {sorted(known)}")
@@ -302,13 +302,13 @@ def tasks(
             f = cell.factor_dict
 
             kind = f["object"] if f.get("object", "*") != "*" else TARGETS[trial % len(TARGETS)]
-            occlusion = f.get("occlusion", cell.options.occlusion)
+            occlusion = f.get("occlusion", cell.options.scene.occlusion)
             if occlusion == "occluded":
                 occlusion = OCCLUDED_LEVELS[trial % len(OCCLUDED_LEVELS)]
-            distance_m = float(f.get("distance_m", cell.options.distance_m))
+            distance_m = float(f.get("distance_m", cell.options.scene.distance_m))
             scene = {"object": kind, "occlusion": occlusion, "distance_m": distance_m}
             seed = derive_seed(base_seed, protocol, scene, trial)
-            options = replace(
+            options = with_flags(
                 cell.options,
                 query=f"the {kind}",
                 occlusion=occlusion,

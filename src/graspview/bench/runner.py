@@ -22,12 +22,12 @@ from pathlib import Path
 from typing import Any
 
 from graspview.bench.episode_task import EpisodeTask
-from graspview.demo import DemoOptions
+from graspview.demo import DemoConfig
 from graspview.errors import GraspViewError, OutputError
 
 # An episode function maps options to the row's ``result`` (EpisodeResult.to_dict() content).
 # Tests inject fast fakes; for process pools and Ray it must be a picklable module-level function.
-EpisodeFn = Callable[[DemoOptions], dict[str, Any]]
+EpisodeFn = Callable[[DemoConfig], dict[str, Any]]
 
 EPISODES_FILE = "episodes.jsonl"
 LOCK_FILE = ".graspview.lock"
@@ -147,18 +147,16 @@ class RunStats:
 
 
 def run_real_episode(
-    options: DemoOptions, scorer_options: dict[str, Any] | None = None
+    options: DemoConfig, scorer_options: dict[str, Any] | None = None
 ) -> dict[str, Any]:
     """The default episode function: the real scene generator and pipeline (graspview.demo).
 
     ``scorer_options``: keyword arguments of the scorer backend (the ``vlm`` scorer's server).
     """
-    import dataclasses
-
-    from graspview.demo import run_episode
+    from graspview.demo import run_episode, with_flags
 
     if scorer_options:
-        options = dataclasses.replace(options, scorer_options=scorer_options)
+        options = with_flags(options, scorer_options=scorer_options)
     result, _artifacts = run_episode(options)
     return result.to_dict()
 

@@ -12,9 +12,8 @@ Two paths, as in the paper:
 - **RGB-only** (several ``--rgb`` with ``--poses``): a reconstruction backend from the registry
   (``--geometry``, VGGT semantics: the first image is the model frame), metric scale from the poses
   (:func:`graspview.geometry.motion_scale.fit_scale`, the paper's online metric alignment) unless
-  the backend is
-  metric, the target segmented in the reference (first) view from the prompt and in every other
-  view from that mask carried there through the poses and the reconstruction's depth
+  the backend is metric, the target segmented in the reference (first) view from the prompt and
+  in every other view from that mask carried there through the poses and the reconstruction's depth
   (:mod:`graspview.perception.prompt_transfer`; ``segment_views="reference"``: the reference view
   only), the masks voted over in the fusion, then the same extraction, planning and collision
   check.

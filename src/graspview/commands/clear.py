@@ -18,6 +18,21 @@ from graspview.clear import (
     run_clear,
 )
 
+#: ``graspview clear``'s options that set each round's episode, and the episode flag each one sets
+#: (:data:`graspview.demo.DEMO_FLAGS`); tests/test_cli_config.py checks them against the tree.
+CLEAR_CLI_FLAGS: dict[str, str] = {
+    "mode": "mode",
+    "nbv": "nbv",
+    "geometry": "geometry",
+    "geometry_noise": "geometry_noise",
+    "grounding": "grounding",
+    "segmentation": "segmentation",
+    "scorer": "scorer",
+    "planner": "planner",
+    "fusion": "fusion",
+    "robot_checks": "robot_checks",
+}
+
 
 def clear_command(
     options: ClearOptions, out: Path, *, quiet: bool = False, fresh: bool = False
@@ -40,7 +55,7 @@ def clear_command(
     # Everything is checked before the output folder is created (a bad query leaves nothing).
     out = check_output_dir(out)
     parse_clear_query(options.query)
-    make_chooser(options.pipeline.segmentation)
+    make_chooser(options.episode.pipeline.backends.segmentation)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "rounds.jsonl"
     if fresh:

@@ -7,16 +7,52 @@ import json
 import time
 from pathlib import Path
 
-from graspview.demo import DemoOptions, check_options, run_episode
+from graspview.demo import DemoConfig, check_options, load_demo_config, run_episode, with_flags
 from graspview.episode import EpisodeStatus
 from graspview.errors import UsageError
+from graspview.pipeline import config_to_dict
 
 #: Everything ``demo_command`` writes into ``--out`` (one run's set; see graspview.outputs).
 DEMO_OUTPUTS: tuple[str, ...] = ("result.json", "report.html", "episode.rrd")
 
+#: ``graspview demo``'s options that set the episode, and the episode flag each one sets
+#: (:data:`graspview.demo.DEMO_FLAGS` says where that lives in the tree). tests/test_cli_config.py
+#: checks every option is here or is one of the command's own (out, record, quiet, config), and
+#: that each default is the tree's.
+DEMO_CLI_FLAGS: dict[str, str] = {
+    "query": "query",
+    "mode": "mode",
+    "nbv": "nbv",
+    "occlusion": "occlusion",
+    "distance": "distance_m",
+    "seed": "seed",
+    "geometry": "geometry",
+    "grounding": "grounding",
+    "segmentation": "segmentation",
+    "scorer": "scorer",
+    "planner": "planner",
+    "scale": "scale",
+    "fusion": "fusion",
+    "refine": "fusion_refine",
+    "robot_checks": "robot_checks",
+}
 
-def demo_command(options: DemoOptions, out: Path, *, quiet: bool = False) -> int:
-    """Run the demo, write ``result.json`` and ``report.html`` (and ``episode.rrd`` with viz)."""
+
+def demo_config_from_cli(
+    values: dict[str, object], given: set[str], config_file: Path | None
+) -> DemoConfig:
+    """The episode the command line asks for: every option's value, or with ``--config``, that
+    file's tree with only the options ``given`` on the command line set over it."""
+    base = DemoConfig() if config_file is None else load_demo_config(config_file)
+    chosen = values if config_file is None else {k: v for k, v in values.items() if k in given}
+    return with_flags(base, **{DEMO_CLI_FLAGS[k]: v for k, v in chosen.items()})
+
+
+def demo_command(
+    config: DemoConfig, out: Path, *, quiet: bool = False, record_dir: Path | None = None
+) -> int:
+    """Run the demo, write ``result.json`` (with the ``config`` that produced it) and
+    ``report.html`` (and ``episode.rrd`` with viz); ``record_dir``: also record the episode."""
     from rich.console import Console
 
     console = Console(stderr=True, quiet=quiet)
@@ -29,7 +65,7 @@ def demo_command(options: DemoOptions, out: Path, *, quiet: bool = False) -> int
 
     # Everything is checked before anything runs or is created (nothing is left on a bad option).
     out = Path(out)
-    record = None if options.record_dir is None else Path(options.record_dir)
+    record = None if record_dir is None else Path(record_dir)
     check_output_dir(out, protected=[(record, "recording folder --record")])
     if record is not None:
         if record.resolve() == out.resolve():
@@ -37,11 +73,12 @@ def demo_command(options: DemoOptions, out: Path, *, quiet: bool = False) -> int
         from graspview.recording.format import check_recording_dir
 
         check_recording_dir(record)
-    check_options(options)
-    result, artifacts = run_episode(options, progress=progress)
+    check_options(config)
+    result, artifacts = run_episode(config, progress=progress, record_dir=record)
     staged = StagedOutput(out, DEMO_OUTPUTS)
     with staged as stage:
-        (stage / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
+        record_json = {**result.to_dict(), "config": config_to_dict(config)}
+        (stage / "result.json").write_text(json.dumps(record_json, indent=2))
         from graspview.report import write_report
 
         write_report(result, artifacts, stage)

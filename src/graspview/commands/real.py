@@ -253,7 +253,7 @@ def reachability(cfg: Any, n: int = 3) -> tuple[int, int]:
     """How many of an n x n x n grid of top-down TCP poses in the TCP box the Gen3 model reaches
     (IK within the joint limits and no self/table collision): a sanity figure for the box."""
     from graspview.geometry.se3 import make_pose, rot_x
-    from graspview.robots.kinova import Gen3Kinematics
+    from graspview.robots.kinematics import Gen3Kinematics
 
     lo, hi = cfg.limits.joint_limits_rad()
     kin = Gen3Kinematics(cfg.T_ee_cam, cfg.T_ee_tcp, lo, hi, table_z=cfg.workspace.table_z)
@@ -364,7 +364,7 @@ def _driver_lines(camera_kind: str) -> list[str]:
         found = importlib.util.find_spec(module) is not None
         lines.append(f"{what} ({module}): {'installed' if found else 'NOT installed'}")
     if importlib.util.find_spec("kortex_api") is None:
-        from graspview.robots.kinova import KORTEX_HINT
+        from graspview.robots.kortex import KORTEX_HINT
 
         lines.append(f"  {KORTEX_HINT}")
     return lines
