@@ -8,8 +8,8 @@ from dataclasses import replace
 import pytest
 
 from graspview.bench import protocols as P
-from graspview.demo import with_flags
 from graspview.bench.runner import EPISODES_FILE, execute_task, read_rows
+from graspview.demo import with_flags
 
 
 def _without_timings(result: dict) -> dict:
