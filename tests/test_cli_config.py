@@ -166,3 +166,15 @@ def test_demo_refuses_a_bad_config_file_before_running(tmp_path: Path) -> None:
     assert res.exit_code == 2, res.output
     assert "--nbv must be between 1 and 20" in res.output
     assert not out.exists()
+
+
+def test_a_written_configuration_holds_no_secret() -> None:
+    from graspview.pipeline import shareable
+
+    config = demo_config(scorer="vlm", scorer_options={"api_key": "sk-123", "model": "m"})
+    tree = shareable(config_to_dict(config))
+    assert tree["pipeline"]["backends"]["options"]["scorer"] == {
+        "api_key": "<redacted>",
+        "model": "m",
+    }
+    assert "sk-123" not in json.dumps(tree)

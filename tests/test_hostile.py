@@ -1293,16 +1293,16 @@ def test_the_motion_guard_refuses_an_index_the_feasibility_mask_rejected() -> No
 
 def test_every_nbv_motion_goes_through_the_guard(monkeypatch) -> None:
     """Every camera motion of the NBV loop is a pose the guard returned (it is on the path)."""
-    import graspview.pipeline as pipeline
+    import graspview.pipeline.episode as episode
 
     guarded: list[Any] = []
-    real = pipeline.checked_view_target
+    real = episode.checked_view_target
 
     def spy(*args: Any) -> Any:
         guarded.append(real(*args))
         return guarded[-1]
 
-    monkeypatch.setattr(pipeline, "checked_view_target", spy)
+    monkeypatch.setattr(episode, "checked_view_target", spy)
     result, robot = _fault_episode("no fault (control)")
     chosen = [
         np.asarray(step.candidates[step.chosen].T_base_cam)

@@ -67,3 +67,39 @@ def test_a_registered_backend_replaces_the_builtin_of_that_name() -> None:
         assert registry.spec("scorer", "random").factory == "x:y"
     finally:
         registry._REGISTRY["scorer"]["random"] = before
+
+
+def test_an_option_a_backend_does_not_take_is_refused_by_name() -> None:
+    from graspview.errors import UsageError
+
+    with pytest.raises(UsageError, match=r"takes no option 'grid_widht'; it takes: .*grid_width"):
+        registry.check_options("geometry", "mvs", {"grid_widht": 480})
+    registry.check_options("geometry", "mvs", {"grid_width": 480})  # an MVSConfig field
+    with pytest.raises(UsageError, match=r"option 'seed' cannot be 'x' \(expected int\)"):
+        registry.check_options("scorer", "random", {"seed": "x"})
+    with pytest.raises(UsageError, match="takes no option 'temperature'"):
+        registry.check_options("scorer", "vlm", {"base_url": "http://h", "temperature": 0.2})
+    # the vlm scorer passes its other options to the vlm backend it names
+    registry.check_options("scorer", "vlm", {"vlm_backend": "openai", "timeout_s": 5})
+    with pytest.raises(UsageError, match="takes no option 'timeout_s'"):
+        registry.check_options("scorer", "vlm", {"vlm_backend": "transformers", "timeout_s": 5})
+
+
+def test_objects_the_simulator_hands_its_stand_ins_are_not_type_checked() -> None:
+    registry.check_options("grounding", "oracle", {"objects": (object(),)})
+
+
+def test_every_options_source_in_the_catalogue_exists() -> None:
+    for s in registry.all_specs():
+        if s.options_from and s.options_from != "vlm" and s.available():
+            assert registry.accepted_options(s.stage, s.name) is not None, f"{s.stage}/{s.name}"
+
+
+def test_a_backend_that_takes_any_keyword_gets_its_options_unchecked(monkeypatch) -> None:
+    registry._ensure_builtin()
+    monkeypatch.setitem(registry._REGISTRY, "fake", {})
+    registry.register("fake", "open", "graspview.registry:register", "takes named options")
+    with pytest.raises(Exception, match="takes no option 'colour'"):
+        registry.check_options("fake", "open", {"colour": "red"})
+    registry.register("fake", "any", "builtins:dict", "takes any keyword")
+    registry.check_options("fake", "any", {"colour": "red"})  # the backend's to check

@@ -650,7 +650,7 @@ def bench_perception_quality(
     seed: Annotated[int, typer.Option(help="Base seed.", min=0)] = 0,
     out: Annotated[Path | None, typer.Option(help="Write the JSON here too.")] = None,
 ) -> None:
-    """Issue 4's bars: emulated scale recovery, heuristic vs random vs oracle view choice."""
+    """The perception bars: emulated scale recovery, heuristic vs random vs oracle view choice."""
     from graspview.bench.perception_quality import perception_quality_command
 
     raise typer.Exit(

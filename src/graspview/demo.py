@@ -253,6 +253,7 @@ def check_options(config: DemoConfig) -> str:
         stages.update(geometry=backends.geometry, scorer=backends.scorer)
     for stage, name in stages.items():
         registry.check_available(stage, name)
+        registry.check_options(stage, name, backends.options.get(stage, {}))
     return kind
 
 

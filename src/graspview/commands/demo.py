@@ -10,7 +10,7 @@ from pathlib import Path
 from graspview.demo import DemoConfig, check_options, load_demo_config, run_episode, with_flags
 from graspview.episode import EpisodeStatus
 from graspview.errors import UsageError
-from graspview.pipeline import config_to_dict
+from graspview.pipeline import config_to_dict, shareable
 
 #: Everything ``demo_command`` writes into ``--out`` (one run's set; see graspview.outputs).
 DEMO_OUTPUTS: tuple[str, ...] = ("result.json", "report.html", "episode.rrd")
@@ -77,7 +77,7 @@ def demo_command(
     result, artifacts = run_episode(config, progress=progress, record_dir=record)
     staged = StagedOutput(out, DEMO_OUTPUTS)
     with staged as stage:
-        record_json = {**result.to_dict(), "config": config_to_dict(config)}
+        record_json = {**result.to_dict(), "config": shareable(config_to_dict(config))}
         (stage / "result.json").write_text(json.dumps(record_json, indent=2))
         from graspview.report import write_report
 

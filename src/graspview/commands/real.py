@@ -7,7 +7,7 @@ episode from wherever the arm is (put it at the initial view first) and writes `
 simulator's truth) are refused.
 
 The safety envelope needs the current global cloud before the arm may move: the pipeline hands
-every new fused cloud to ``robot.set_scene_cloud`` (see ``pipeline._Episode.fused``).
+every new fused cloud to ``robot.set_scene_cloud`` (see ``pipeline.episode.Episode.fused``).
 
 Commands, not robot code: they drive the pipeline and write its report, so they live on the top
 floor (:mod:`graspview.commands`) and the robots below know nothing of them.
@@ -18,24 +18,37 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from graspview.errors import GraspViewError
+from graspview.pipeline import PipelineConfig
 
 if TYPE_CHECKING:
     from rich.console import Console
 
     from graspview.episode import EpisodeArtifacts, EpisodeResult
-    from graspview.pipeline import PipelineConfig
 
 SIM_ONLY_SUFFIX = "(sim)"
 
 #: Everything :func:`real_command` writes into ``--out``.
 REAL_OUTPUTS: tuple[str, ...] = ("result.json", "report.html")
+
+
+@dataclass(frozen=True)
+class RealConfig:
+    """One real episode, completely: the cell it runs in, the query and the pipeline.
+    ``result.json`` holds it (``config``), beside the cell's own record."""
+
+    cell: Path
+    """The cell file (TOML): camera, arm, hand-eye, workspace and safety limits."""
+    query: str
+    """The language query naming the target."""
+    pipeline: PipelineConfig
+    """The method (the table's height comes from the cell)."""
 
 
 def _check_real_backend(stage: str, name: str) -> str:
@@ -100,6 +113,7 @@ def real_command(
         cfg, config = _episode_config(
             cell, out, stages, injected, mode, nbv, scale, seed, backend_options
         )
+        run = RealConfig(Path(cell), query, config)
     except (CellConfigError, GraspViewError, ValueError) as exc:
         errors.print(f"[red]error[/red]: {escape(str(exc))}")
         return 2
@@ -122,7 +136,7 @@ def real_command(
     fault = getattr(robot, "fault", None)
     if fault:
         result = replace(result, reason=f"{result.reason} [robot fault latched: {fault}]")
-    written = _write_outputs(out, result, artifacts)
+    written = _write_outputs(out, result, artifacts, run)
     _print_summary(console, result, written, t0)
     return 0 if result.status is not EpisodeStatus.ERROR else 1
 
@@ -215,14 +229,19 @@ def _run_episode(
     return result, artifacts
 
 
-def _write_outputs(out: Path, result: EpisodeResult, artifacts: EpisodeArtifacts) -> list[Path]:
-    """``result.json`` and ``report.html``, staged and renamed into ``out`` together."""
+def _write_outputs(
+    out: Path, result: EpisodeResult, artifacts: EpisodeArtifacts, run: RealConfig
+) -> list[Path]:
+    """``result.json`` (with the configuration that produced it) and ``report.html``, staged and
+    renamed into ``out`` together."""
     from graspview.outputs import StagedOutput
+    from graspview.pipeline import config_to_dict, shareable
     from graspview.report import write_report
 
     staged = StagedOutput(out, REAL_OUTPUTS)
     with staged as stage:
-        (stage / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
+        record = {**result.to_dict(), "config": shareable(config_to_dict(run))}
+        (stage / "result.json").write_text(json.dumps(record, indent=2))
         write_report(result, artifacts, stage)
         written = staged.commit()
     return written

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -226,6 +227,23 @@ def config_to_dict(config: Any) -> Any:
     if config is None or isinstance(config, (bool, int, float, str)):
         return config
     return str(config)  # paths
+
+
+#: Setting names whose values are secrets (a VLM server's ``api_key``): never written out.
+SECRET_KEY = re.compile(r"(?:.*_)?(?:api_?key|token|secret|password|authorization)", re.IGNORECASE)
+
+
+def shareable(tree: Any) -> Any:
+    """A :func:`config_to_dict` tree with secrets (a VLM server's ``api_key``) replaced, so that
+    a ``result.json`` can be shared; a run read back from it takes them from its environment."""
+    if isinstance(tree, dict):
+        return {
+            k: "<redacted>" if SECRET_KEY.fullmatch(k) and v is not None else shareable(v)
+            for k, v in tree.items()
+        }
+    if isinstance(tree, list):
+        return [shareable(v) for v in tree]
+    return tree
 
 
 def config_from_dict(cls: type[C], data: Any, where: str = "config") -> C:

@@ -14,7 +14,6 @@ The pipeline is not changed: the wrappers sit at the boundaries it already has.
 
 from __future__ import annotations
 
-import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from graspview.pipeline.config import SECRET_KEY
 from graspview.recording.format import (
     RecordingWriter,
     code_fingerprint,
@@ -477,16 +477,13 @@ class EpisodeRecorder:
         return {}
 
 
-_SECRET_KEY = re.compile(r"(?:.*_)?(?:api_?key|token|secret|password|authorization)", re.IGNORECASE)
-
-
 def _redact_secrets(value: Any) -> Any:
     """Replace values under secret-looking keys (a VLM server's ``api_key``) so that recordings
     can be shared; the replay leaves them out, and the backend falls back to its environment."""
     if isinstance(value, dict):
         return {
             k: {"__unserialisable__": "<redacted>"}
-            if _SECRET_KEY.fullmatch(k) and value[k] is not None
+            if SECRET_KEY.fullmatch(k) and value[k] is not None
             else _redact_secrets(value[k])
             for k in value
         }
