@@ -14,7 +14,7 @@ from typing import Any
 
 from graspview.episode import EpisodeArtifacts, EpisodeResult
 from graspview.errors import UsageError
-from graspview.pipeline import GraspView, PipelineConfig, config_from_dict, config_to_dict
+from graspview.pipeline import GraspView, PipelineConfig, config_from_dict, config_with
 
 MAX_NBV = 20  # each NBV is a move, a capture and a reconstruction: more is a typo, not a budget
 
@@ -98,22 +98,9 @@ def with_flags(config: DemoConfig, **flags: Any) -> DemoConfig:
     """``config`` with episode flags set (e.g. ``nbv=3, geometry_noise="none"``), checked once
     they are all set: an unknown flag or a bad value is a :class:`~graspview.errors.UsageError`
     that names the option."""
-    tree = config_to_dict(config)
-    for flag, value in flags.items():
-        *parents, leaf = _flag_path(flag)
-        node = tree
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = config_to_dict(value)
-
-    def get(flag: str) -> Any:
-        node: Any = tree
-        for part in _flag_path(flag):
-            node = node.get(part) if isinstance(node, Mapping) else None
-        return node
-
-    _check_episode_values(get)
-    return config_from_dict(DemoConfig, tree)
+    paths = {flag: ".".join(_flag_path(flag)) for flag in flags}
+    _check_episode_values(lambda f: flags[f] if f in flags else flag_value(config, f))
+    return config_with(config, {paths[flag]: value for flag, value in flags.items()})
 
 
 def demo_config(**flags: Any) -> DemoConfig:

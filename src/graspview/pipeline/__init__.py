@@ -39,6 +39,7 @@ from graspview.pipeline.config import (
     ViewFusionConfig,
     config_from_dict,
     config_to_dict,
+    config_with,
     shareable,
 )
 from graspview.pipeline.system import GraspView, ProgressFn
@@ -61,5 +62,6 @@ __all__ = [
     "checked_view_target",
     "config_from_dict",
     "config_to_dict",
+    "config_with",
     "shareable",
 ]

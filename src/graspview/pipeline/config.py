@@ -13,6 +13,7 @@ unknown keys and wrong types refused by name.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 import types
@@ -252,16 +253,61 @@ def config_from_dict(cls: type[C], data: Any, where: str = "config") -> C:
     the wrong type by its path (``config.nbv.budget``)."""
     if not isinstance(data, Mapping):
         raise UsageError(f"{where} must be a table of settings, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    known = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(known))
+    hints = _type_hints(cls)
+    unknown = sorted(set(data) - set(hints))
     if unknown:
-        raise UsageError(f"{where} has no setting {unknown[0]!r}; known: {', '.join(known)}")
+        raise UsageError(f"{where} has no setting {unknown[0]!r}; known: {', '.join(hints)}")
     values = {name: _value(hints[name], data[name], f"{where}.{name}") for name in data}
     try:
         return cls(**values)
     except (TypeError, ValueError) as exc:
         raise UsageError(f"{where}: {exc}") from exc
+
+
+def config_with(config: C, changes: Mapping[str, Any], where: str = "config") -> C:
+    """``config`` with the settings at dotted paths (``nbv.budget``) set, each checked against
+    its annotation, every node rebuilt once with all its changes (so checks that relate fields,
+    such as mv needing an NBV budget, see the final values); a bad value is a
+    :class:`~graspview.errors.UsageError` naming its path."""
+    return _changed(config, {tuple(path.split(".")): v for path, v in changes.items()}, where)
+
+
+def _changed(node: Any, changes: dict[tuple[str, ...], Any], where: str) -> Any:
+    grouped: dict[str, dict[tuple[str, ...], Any]] = {}
+    direct: dict[str, Any] = {}
+    for path, value in changes.items():
+        if len(path) == 1:
+            direct[path[0]] = value
+        else:
+            grouped.setdefault(path[0], {})[path[1:]] = value
+    if isinstance(node, Mapping):  # backend options: stage -> keyword arguments
+        out = dict(node)
+        out.update({k: dict(v or {}) for k, v in direct.items()})
+        for head, sub in grouped.items():
+            out[head] = _changed(out.get(head, {}), sub, f"{where}.{head}")
+        return out
+    hints = _type_hints(type(node))
+    fields = {}
+    for name, value in direct.items():
+        if name not in hints:
+            raise UsageError(f"{where} has no setting {name!r}; known: {', '.join(hints)}")
+        fields[name] = _value(hints[name], config_to_dict(value), f"{where}.{name}")
+    for head, sub in grouped.items():
+        if head not in hints:
+            raise UsageError(f"{where} has no setting {head!r}; known: {', '.join(hints)}")
+        fields[head] = _changed(getattr(node, head), sub, f"{where}.{head}")
+    try:
+        return dataclasses.replace(node, **fields)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"{where}: {exc}") from exc
+
+
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:
+    """A dataclass's fields and their resolved annotations, in field order (cached: resolving
+    string annotations costs more than building the whole tree)."""
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
 
 
 def _value(hint: Any, value: Any, where: str) -> Any:
