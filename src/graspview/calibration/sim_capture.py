@@ -72,7 +72,7 @@ def board_adder(
     def add(spec: mujoco.MjSpec) -> None:
         import mujoco
 
-        from graspview.hardware.gen3 import _quat_from_matrix
+        from graspview.hardware.gen3 import quat_from_matrix
         from graspview.sim.types import GROUP_STATIC
 
         img = board.image(placement.pixels_per_m, margin_m=placement.margin_m)
@@ -103,7 +103,7 @@ def board_adder(
             type=mujoco.mjtGeom.mjGEOM_BOX,
             size=[0.5 * w + placement.margin_m, 0.5 * h + placement.margin_m, half_t],
             pos=(center - np.array([0.0, 0.0, half_t])).tolist(),
-            quat=_quat_from_matrix(R_geom),
+            quat=quat_from_matrix(R_geom),
             material="calibration_board_mat",
             rgba=[1, 1, 1, 1],
             group=GROUP_STATIC,

@@ -101,7 +101,8 @@ HOME_Q: tuple[float, ...] = (0.0, -0.21, 0.0, 1.87, 0.0, 1.19, math.pi / 2)
 WRIST_LINKS = ("bracelet_link", "spherical_wrist_2_link")
 
 
-def _quat_from_matrix(R: FloatArray) -> list[float]:
+def quat_from_matrix(R: FloatArray) -> list[float]:
+    """MuJoCo's (w, x, y, z) quaternion of a rotation matrix, as MjSpec attributes take it."""
     import mujoco
 
     q = np.zeros(4)
@@ -222,21 +223,21 @@ def _add_flange_sites(flange: Any, T_ee_cam: FloatArray) -> None:
     flange.add_site(
         name=EE_SITE,
         pos=T_brace_ee[:3, 3].tolist(),
-        quat=_quat_from_matrix(T_brace_ee[:3, :3]),
+        quat=quat_from_matrix(T_brace_ee[:3, :3]),
         group=5,
     )
     T_brace_tcp = T_brace_ee @ T_EE_TCP
     flange.add_site(
         name=TCP_SITE,
         pos=T_brace_tcp[:3, 3].tolist(),
-        quat=_quat_from_matrix(T_brace_tcp[:3, :3]),
+        quat=quat_from_matrix(T_brace_tcp[:3, :3]),
         group=5,
     )
     T_brace_cam = T_brace_ee @ T_ee_cam
     flange.add_site(
         name=CAM_SITE,
         pos=T_brace_cam[:3, 3].tolist(),
-        quat=_quat_from_matrix(T_brace_cam[:3, :3]),
+        quat=quat_from_matrix(T_brace_cam[:3, :3]),
         group=5,
     )
 
@@ -256,7 +257,7 @@ def _add_camera_housing(flange: Any, T_ee_cam: FloatArray, group: int) -> None:
         type=mujoco.mjtGeom.mjGEOM_BOX,
         size=[0.045, 0.013, 0.015],
         pos=housing[:3, 3].tolist(),
-        quat=_quat_from_matrix(housing[:3, :3]),
+        quat=quat_from_matrix(housing[:3, :3]),
         rgba=[0.1, 0.1, 0.1, 1],
         group=group,
     )
@@ -269,7 +270,7 @@ def _attach_gripper(spec: mujoco.MjSpec, flange: Any) -> None:
     T_brace_ee = _BRACELET_T_EE
     gripper = mujoco.MjSpec.from_file(str(gripper_asset_dir() / "2f85.xml"))
     frame = flange.add_frame(
-        pos=T_brace_ee[:3, 3].tolist(), quat=_quat_from_matrix(T_brace_ee[:3, :3])
+        pos=T_brace_ee[:3, 3].tolist(), quat=quat_from_matrix(T_brace_ee[:3, :3])
     )
     frame.attach_body(gripper.body("base_mount"), GRIPPER_PREFIX, "")
     for body in spec.bodies:

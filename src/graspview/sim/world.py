@@ -48,7 +48,7 @@ from graspview.hardware.gen3 import (
     LEFT_FINGER_BODIES,
     RIGHT_FINGER_BODIES,
     TCP_SITE,
-    _quat_from_matrix,
+    quat_from_matrix,
     add_gen3,
     bracelet_T_cam,
     gripper_bodies,
@@ -151,7 +151,7 @@ def _add_wrist_camera(flange: Any, camera: CameraConfig) -> None:
     flange.add_camera(
         name=WRIST_CAMERA,
         pos=T_brace_camgl[:3, 3].tolist(),
-        quat=_quat_from_matrix(T_brace_camgl[:3, :3]),
+        quat=quat_from_matrix(T_brace_camgl[:3, :3]),
         fovy=camera.fovy_deg,
     )
 
