@@ -48,10 +48,10 @@ from graspview.hardware.gen3 import (
     LEFT_FINGER_BODIES,
     RIGHT_FINGER_BODIES,
     TCP_SITE,
-    quat_from_matrix,
     add_gen3,
     bracelet_T_cam,
     gripper_bodies,
+    quat_from_matrix,
     robot_geoms,
 )
 from graspview.hardware.table import add_table
