@@ -321,3 +321,21 @@ def test_demo_records_when_asked(tmp_path: Path) -> None:
     assert rec.result["status"] == result.status.value
     assert rec.manifest["backends"]["geometry"] == "emulated"
     assert len(rec) == len(result.views) == 1
+
+
+def test_a_recording_with_a_configuration_this_version_does_not_know_is_refused(
+    small_recording: Path, tmp_path: Path
+) -> None:
+    # A flat configuration of an older GraspView: replaying it with defaults in place of the
+    # settings it would drop would not be the recorded episode.
+    from graspview.recording.format import Recording, RecordingError
+
+    root = tmp_path / "old"
+    shutil.copytree(small_recording, root)
+    manifest = json.loads((root / "manifest.json").read_text())
+    flat = {"mode": "sv", "nbv_budget": 0, "geometry": "vggt"}
+    manifest["config"] = {"__dataclass__": "graspview.pipeline:PipelineConfig", "fields": flat}
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(RecordingError, match=r"does not know \(geometry, nbv_budget\)"):
+        Recording.open(root).config()
+    assert Recording.open(small_recording).config().mode == "sv"

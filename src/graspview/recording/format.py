@@ -558,8 +558,18 @@ class Recording:
         """The recorded :class:`~graspview.pipeline.PipelineConfig`."""
         from graspview.pipeline import PipelineConfig
 
+        recorded = self.manifest.get("config")
+        fields = recorded.get("fields", {}) if isinstance(recorded, dict) else {}
+        unknown = sorted(set(fields) - {f.name for f in dataclasses.fields(PipelineConfig)})
+        if unknown:
+            # Settings it would drop (a flat configuration of an older GraspView, say): replaying
+            # with defaults in their place would not be this episode.
+            raise RecordingError(
+                f"{self.root / MANIFEST}: the recorded configuration has settings this version "
+                f"does not know ({', '.join(unknown)}); record the episode again"
+            )
         with _malformed(self.root / MANIFEST):
-            raw = from_json_value(self.manifest.get("config"))
+            raw = from_json_value(recorded)
         if isinstance(raw, PipelineConfig):
             return raw
         raise RecordingError(f"{self.root / MANIFEST}: 'config' is not a PipelineConfig")
