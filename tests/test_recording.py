@@ -114,10 +114,12 @@ def test_json_values_round_trip_dataclasses_and_tuples() -> None:
 
 
 def test_secrets_in_backend_options_are_not_recorded() -> None:
-    from graspview.recording.recorder import _redact_secrets
+    from graspview.pipeline import shareable
 
     options = {"scorer": {"api_key": "sk-123", "max_tokens": 64, "access_token": "t"}}
-    redacted = _redact_secrets(to_json_value(options))
+    # as the recorder writes a manifest's configuration
+    redacted = shareable(to_json_value(options), {"__unserialisable__": "<redacted>"})
+    assert redacted["scorer"]["api_key"] == {"__unserialisable__": "<redacted>"}
     assert "sk-123" not in json.dumps(redacted) and '"t"' not in json.dumps(redacted)
     assert redacted["scorer"]["max_tokens"] == 64
 

@@ -234,16 +234,17 @@ def config_to_dict(config: Any) -> Any:
 SECRET_KEY = re.compile(r"(?:.*_)?(?:api_?key|token|secret|password|authorization)", re.IGNORECASE)
 
 
-def shareable(tree: Any) -> Any:
-    """A :func:`config_to_dict` tree with secrets (a VLM server's ``api_key``) replaced, so that
-    a ``result.json`` can be shared; a run read back from it takes them from its environment."""
+def shareable(tree: Any, redacted: Any = "<redacted>") -> Any:
+    """A JSON tree (:func:`config_to_dict`, a recording's manifest) with the values of secrets (a
+    VLM server's ``api_key``) replaced by ``redacted``, so that it can be shared; a run read back
+    from it takes them from its environment."""
     if isinstance(tree, dict):
         return {
-            k: "<redacted>" if SECRET_KEY.fullmatch(k) and v is not None else shareable(v)
+            k: redacted if SECRET_KEY.fullmatch(k) and v is not None else shareable(v, redacted)
             for k, v in tree.items()
         }
     if isinstance(tree, list):
-        return [shareable(v) for v in tree]
+        return [shareable(v, redacted) for v in tree]
     return tree
 
 

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from graspview.pipeline.config import SECRET_KEY
+from graspview.pipeline.config import shareable
 from graspview.recording.format import (
     RecordingWriter,
     code_fingerprint,
@@ -327,7 +327,9 @@ class EpisodeRecorder:
             "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "query": query,
             "scene": plain_json(scene or {}),
-            "config": _redact_secrets(to_json_value(config)),
+            # A redacted secret reads back as unserialisable: the replay leaves it out and the
+            # backend falls back to its environment.
+            "config": shareable(to_json_value(config), {"__unserialisable__": "<redacted>"}),
             "backends": {stage: getattr(config.backends, stage) for stage in STAGE_ATTRIBUTES},
             "backend_labels": system.backend_labels(),
             "backend_attributes": {
@@ -475,21 +477,6 @@ class EpisodeRecorder:
                 "arrays": self._arrays("grasps", {"grasp_rows": out.array}),
             }
         return {}
-
-
-def _redact_secrets(value: Any) -> Any:
-    """Replace values under secret-looking keys (a VLM server's ``api_key``) so that recordings
-    can be shared; the replay leaves them out, and the backend falls back to its environment."""
-    if isinstance(value, dict):
-        return {
-            k: {"__unserialisable__": "<redacted>"}
-            if SECRET_KEY.fullmatch(k) and value[k] is not None
-            else _redact_secrets(value[k])
-            for k in value
-        }
-    if isinstance(value, list):
-        return [_redact_secrets(v) for v in value]
-    return value
 
 
 def _final_arrays(artifacts: Any) -> dict[str, NDArray[Any]]:
