@@ -559,8 +559,9 @@ class Recording:
         from graspview.pipeline import PipelineConfig
 
         recorded = self.manifest.get("config")
-        fields = recorded.get("fields", {}) if isinstance(recorded, dict) else {}
-        unknown = sorted(set(fields) - {f.name for f in dataclasses.fields(PipelineConfig)})
+        fields = recorded.get("fields") if isinstance(recorded, dict) else None
+        known = {f.name for f in dataclasses.fields(PipelineConfig)}
+        unknown = sorted(set(fields) - known) if isinstance(fields, dict) else []
         if unknown:
             # Settings it would drop (a flat configuration of an older GraspView, say): replaying
             # with defaults in their place would not be this episode.
