@@ -54,7 +54,7 @@ def test_alignment_protocol_end_to_end(tmp_path, monkeypatch) -> None:
     assert bench_command("alignment", trials=2, workers=1, out=tmp_path, progress=False) == 0
     rows = read_rows(tmp_path / EPISODES_FILE)
     assert len(rows) == 4
-    assert {r["options"]["scale"] for r in rows} == {"fixed", "auto"}
+    assert {r["options"]["pipeline"]["scale"]["source"] for r in rows} == {"fixed", "auto"}
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["protocol"] == "alignment"
     assert [c["method"] for c in summary["cells"]] == ["w/o align", "w align"]
