@@ -468,7 +468,7 @@ def _damage(root: Path, damage: tuple[str, str, Any]) -> None:
             if name.endswith(".json"):
                 path.write_text(json.dumps(_set_json_value(json.loads(data), where, value)))
                 return
-        except (ValueError, ZeroDivisionError):  # already damaged by an earlier step: replace
+        except (ValueError, ZeroDivisionError, IndexError):  # damaged before (emptied): replace
             pass
         path.write_text(json.dumps(value))  # a binary (or broken) file becomes JSON text
 
