@@ -138,6 +138,24 @@ def test_reconstruct_matches_stereo_and_cache_is_exact() -> None:
     np.testing.assert_array_equal(first.depth, fresh.depth)
 
 
+def test_the_cache_keeps_each_pair_as_matched_whatever_masks_follow(monkeypatch) -> None:
+    # Content that rides with the camera is zeroed in each call's estimates; without the mismatch
+    # check the pair depth once went into that mask uncopied, and the cache then held it zeroed.
+    import graspview.perception.mvs as mvs
+
+    images, hints, _ = _pair(SIDE, seed=3)
+    geometry = MVSGeometry(_config(verify_zncc=0.0))
+    geometry.stereo(images, hints)
+    kept = [z.copy() for z in geometry._cache.values()]
+    assert kept and all(np.any(z > 0) for z in kept)
+    everything_rides = lambda grey_r, *rest: np.ones(grey_r.shape, np.int32)  # noqa: E731
+    monkeypatch.setattr(mvs, "_static", everything_rides)
+    riding = geometry.stereo(images, hints)
+    assert np.all(riding.reconstruction.depth == 0)  # this call's estimates were all zeroed
+    for z, before in zip(geometry._cache.values(), kept, strict=True):
+        np.testing.assert_array_equal(z, before)  # and the cache was not
+
+
 def test_identical_poses_have_no_baseline() -> None:
     images, hints, _ = _pair(np.eye(4))
     geometry = MVSGeometry(_config())

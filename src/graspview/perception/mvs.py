@@ -632,9 +632,9 @@ class MVSGeometry:
             chosen.append(n)
             searched = max(searched, pair.num_disparities)
             static += _static(grey[r], grey[n], mean_r, var_r, cfg)
-            z = self._pair_depth(r, n, pair, T_n_r, view_range, frames, cameras)
+            # A copy: the cache keeps the pair's own depth, and the masks below write into this.
+            z = self._pair_depth(r, n, pair, T_n_r, view_range, frames, cameras).copy()
             if cfg.verify_zncc > 0:
-                z = z.copy()
                 K = cameras.K
                 z[_mismatched(grey[r], grey[n], z, K[r], K[n], T_n_r, mean_r, var_r, cfg)] = 0
             estimates.append(z)
