@@ -10,6 +10,7 @@ needs can be found, without importing them.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 import importlib.resources
 import importlib.util
@@ -178,6 +179,7 @@ def accepted_options(
     return None if open_ended else accepted
 
 
+@functools.cache  # every build reads them; resolving string annotations is the costly part
 def _parameters(fn: Callable[..., Any]) -> tuple[dict[str, tuple[Any, Any]], bool]:
     """Keyword parameters of a function or a class's constructor, name -> (annotation, default),
     and whether it also takes any keyword (``**kwargs``, or no signature to read)."""
