@@ -220,26 +220,13 @@ def _add_link_capsules(bodies: list[Any], group: int) -> None:
 def _add_flange_sites(flange: Any, T_ee_cam: FloatArray) -> None:
     """The ee (flange), TCP and camera sites on the bracelet link."""
     T_brace_ee = _BRACELET_T_EE
-    flange.add_site(
-        name=EE_SITE,
-        pos=T_brace_ee[:3, 3].tolist(),
-        quat=quat_from_matrix(T_brace_ee[:3, :3]),
-        group=5,
+    sites = (
+        (EE_SITE, T_brace_ee),
+        (TCP_SITE, T_brace_ee @ T_EE_TCP),
+        (CAM_SITE, T_brace_ee @ T_ee_cam),
     )
-    T_brace_tcp = T_brace_ee @ T_EE_TCP
-    flange.add_site(
-        name=TCP_SITE,
-        pos=T_brace_tcp[:3, 3].tolist(),
-        quat=quat_from_matrix(T_brace_tcp[:3, :3]),
-        group=5,
-    )
-    T_brace_cam = T_brace_ee @ T_ee_cam
-    flange.add_site(
-        name=CAM_SITE,
-        pos=T_brace_cam[:3, 3].tolist(),
-        quat=quat_from_matrix(T_brace_cam[:3, :3]),
-        group=5,
-    )
+    for name, T in sites:
+        flange.add_site(name=name, pos=T[:3, 3].tolist(), quat=quat_from_matrix(T[:3, :3]), group=5)
 
 
 def bracelet_T_cam(T_ee_cam: FloatArray) -> FloatArray:

@@ -255,9 +255,8 @@ def config_from_dict(cls: type[C], data: Any, where: str = "config") -> C:
     if not isinstance(data, Mapping):
         raise UsageError(f"{where} must be a table of settings, got {type(data).__name__}")
     hints = _type_hints(cls)
-    unknown = sorted(set(data) - set(hints))
-    if unknown:
-        raise UsageError(f"{where} has no setting {unknown[0]!r}; known: {', '.join(hints)}")
+    for name in sorted(data):
+        _check_known(name, hints, where)
     values = {name: _value(hints[name], data[name], f"{where}.{name}") for name in data}
     try:
         return cls(**values)
@@ -290,17 +289,20 @@ def _changed(node: Any, changes: dict[tuple[str, ...], Any], where: str) -> Any:
     hints = _type_hints(type(node))
     fields = {}
     for name, value in direct.items():
-        if name not in hints:
-            raise UsageError(f"{where} has no setting {name!r}; known: {', '.join(hints)}")
+        _check_known(name, hints, where)
         fields[name] = _value(hints[name], config_to_dict(value), f"{where}.{name}")
     for head, sub in grouped.items():
-        if head not in hints:
-            raise UsageError(f"{where} has no setting {head!r}; known: {', '.join(hints)}")
+        _check_known(head, hints, where)
         fields[head] = _changed(getattr(node, head), sub, f"{where}.{head}")
     try:
         return dataclasses.replace(node, **fields)
     except (TypeError, ValueError) as exc:
         raise UsageError(f"{where}: {exc}") from exc
+
+
+def _check_known(name: str, hints: dict[str, Any], where: str) -> None:
+    if name not in hints:
+        raise UsageError(f"{where} has no setting {name!r}; known: {', '.join(hints)}")
 
 
 @functools.cache
