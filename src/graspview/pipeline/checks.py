@@ -29,6 +29,12 @@ class EpisodeFailure(GraspViewError):
         self.reason = reason
 
 
+class SparseTargetFailure(EpisodeFailure):
+    """The reconstruction holds too little of the target to plan on. Another view may reveal it:
+    in ``mv`` mode with budget left the episode looks again (a rough target location stands in)
+    and this becomes the episode's status only when no view can be taken or none helps."""
+
+
 def reason_summary(reasons: Sequence[str]) -> str:
     """Refusal reasons counted by kind, most common first (``unreachable: 5, collision: 2``)."""
     counts = Counter(r.split(":")[0] for r in reasons)

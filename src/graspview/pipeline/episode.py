@@ -49,10 +49,12 @@ from graspview.perception.base import (
     ReconstructionHints,
     ScoringContext,
     TargetNotFound,
+    confident_pixels,
 )
 from graspview.pipeline.checks import (
     STAGE_FAILURES,
     EpisodeFailure,
+    SparseTargetFailure,
     attempt_summary,
     check_mask,
     check_observation,
@@ -63,6 +65,7 @@ from graspview.pipeline.checks import (
 from graspview.pipeline.config import PipelineConfig
 from graspview.pointcloud.extract import extract_target
 from graspview.pointcloud.fusion import FusionError
+from graspview.pointcloud.rough_target import rough_target
 from graspview.robots.base import Observation, Robot
 from graspview.timing import StageTimer
 
@@ -106,6 +109,14 @@ class _Fused:
     scale: float
     scale_source: str
     support: SupportPlane | None = None  # the plane the target stands on (base frame)
+    # Set when the target's own points were too few: object_points_base are then samples of
+    # where it may be (for choosing a view), never planned on; this is why.
+    rough: SparseTargetFailure | None = None
+
+
+def _planned_on(fused: _Fused | None) -> bool:
+    """Whether ``fused`` holds the target's own points (not a rough stand-in for its place)."""
+    return fused is not None and fused.rough is None
 
 
 @dataclass(frozen=True)
@@ -203,7 +214,9 @@ class Episode:
             fusion=dict(self.fusion),
             chosen_grasp=self.chosen,
             attempts=tuple(self.attempts),
-            object_points=0 if fused is None else len(fused.object_points_base),
+            object_points=0
+            if fused is None or fused.rough is not None
+            else len(fused.object_points_base),
             timings_ms=self.timer.as_dict(),
             scene=self.scene,
             seed=self.cfg.seed,
@@ -224,7 +237,9 @@ class Episode:
             candidate_images=tuple(self.candidate_images),
             fused_points_base=None if fused is None else fused.points_base,
             fused_colors=None if fused is None else fused.colors,
-            object_points_base=None if fused is None else fused.object_points_base,
+            object_points_base=None
+            if fused is None or fused.rough is not None
+            else fused.object_points_base,
             grasp_T_base_tcp=self.grasp_T_base_tcp,
             K=self.robot.K,
             T_base_cam=tuple(c.observation.T_base_cam for c in self.captures),
@@ -320,9 +335,11 @@ class Episode:
         cap.mask = mask
         return mask
 
-    def _capture_stereo_partner(self) -> _Capture:
+    def _capture_stereo_partner(self, *, required: bool = True) -> _Capture | None:
         """Move the wrist ``stereo_baseline_m`` sideways (camera x, else -x, y, -y) and capture the
-        partner of the initial view, for geometry that triangulates (``requires_baseline``)."""
+        partner of the current view, for geometry that triangulates (``requires_baseline``): the
+        initial view's is ``required``; a next-best view without one is matched against the
+        others (``None``)."""
         from graspview.geometry.se3 import make_pose
 
         baseline = self.cfg.perception.stereo_baseline_m
@@ -343,10 +360,14 @@ class Episode:
             cap = self._capture("stereo")
             self._segment(cap, required=False)
             return cap
+        what = (
+            f"no feasible {100 * baseline:g} cm stereo partner of the {self.captures[-1].role} view"
+        )
+        if not required:
+            self.say(f"{what} ({reason_summary(refusals)})")
+            return None
         raise EpisodeFailure(
-            EpisodeStatus.RECONSTRUCTION_FAILED,
-            f"no feasible {100 * baseline:g} cm stereo partner of the initial view "
-            f"({reason_summary(refusals)})",
+            EpisodeStatus.RECONSTRUCTION_FAILED, f"{what} ({reason_summary(refusals)})"
         )
 
     # --- RGB-only: SV and MV --------------------------------------------------------------------
@@ -422,7 +443,8 @@ class Episode:
         current_score = float(choice.combined[n])
         records, images = self._candidate_records(candidates, feasible, reasons, choice, combined)
         gain = float(combined[best]) - current_score
-        stop = gain < self.cfg.nbv.early_stop_min_gain and not force
+        # Without the target's points the current view is known not to do: always look again.
+        stop = gain < self.cfg.nbv.early_stop_min_gain and not force and fused.rough is None
         chosen = None if stop else best
         if chosen is not None:
             images[chosen] = replace(images[chosen], chosen=True)
@@ -461,6 +483,13 @@ class Episode:
                 None,
             )
         )
+        rough = self.fused.rough if self.fused is not None else None
+        if rough is not None and self._nbv_count() == 0 and step == 0:
+            raise EpisodeFailure(
+                rough.status,
+                f"{rough.reason}; no view could be taken to look again: none of the "
+                f"{len(candidates)} NBV candidates is feasible ({reason_summary(reasons)})",
+            )
         if self._nbv_count() == 0 and step == 0:
             raise EpisodeFailure(
                 EpisodeStatus.NO_FEASIBLE_VIEW,
@@ -550,9 +579,13 @@ class Episode:
             return False
         cap = self._capture("nbv")
         self._segment(cap, required=False)
+        nbv_view = len(self.captures) - 1
+        if getattr(self.system.reconstructor, "requires_baseline", False):
+            # Stereo needs a short baseline: the views before are tens of degrees away.
+            self._capture_stereo_partner(required=False)
         step = len(self.nbv_steps)
         self.say(f"NBV {step}: multi-view reconstruction of {len(self.captures)} views")
-        self.fused = self._reconstruct(best_view=len(self.captures) - 1)
+        self.fused = self._reconstruct(best_view=nbv_view)
         return True
 
     def _feasibility(self, candidates: NDArray[np.float64]) -> tuple[NDArray[np.bool_], list[str]]:
@@ -599,7 +632,73 @@ class Episode:
             if r.flagged:
                 self.say(f"view {batch.order[r.view]} flagged: {r.note}")
         with self.timed("object_cloud"):
-            return self._object_cloud(scene, masks_grid, recon, scale, source)
+            try:
+                return self._object_cloud(scene, masks_grid, recon, scale, source)
+            except SparseTargetFailure as failure:
+                return self._after_sparse_target(failure, scene, recon, (scale, source), batch)
+
+    def _after_sparse_target(
+        self,
+        failure: SparseTargetFailure,
+        scene: SceneFusion,
+        recon: Reconstruction,
+        scale_and_source: tuple[float, str],
+        batch: _ViewBatch,
+    ) -> _Fused:
+        """Too few target points in this reconstruction: keep the previous views' cloud when it
+        held the target, else stand in a rough target location for the next view while NBV
+        budget is left; else the failure ends the episode."""
+        previous = self.fused
+        if previous is not None and previous.rough is None:
+            self.say(f"{failure.reason}: keeping the reconstruction of the earlier views")
+            return previous
+        looked = self._nbv_count()
+        if looked >= self.cfg.effective_budget:
+            if looked == 0:
+                raise failure
+            raise EpisodeFailure(
+                failure.status, f"{failure.reason} (still so after {looked} next-best views)"
+            )
+        self.say(f"{failure.reason}: looking again from a rough target location")
+        return self._rough_fused(failure, scene, recon, scale_and_source, batch)
+
+    def _rough_fused(
+        self,
+        failure: SparseTargetFailure,
+        scene: SceneFusion,
+        recon: Reconstruction,
+        scale_and_source: tuple[float, str],
+        batch: _ViewBatch,
+    ) -> _Fused:
+        """The scene with samples of the target's possible place (the rays of the largest mask,
+        bounded by the confident surfaces around it and the table) as its target."""
+        scale, source = scale_and_source
+        masks = [self.captures[i].mask for i in batch.order]
+        grids = [recon.mask_to_grid(None if m is None else m.mask) for m in masks]
+        s = int(np.argmax([0 if g is None else int(g.sum()) for g in grids]))
+        mask = grids[s]
+        assert mask is not None  # the initial view's mask is required
+        confident = confident_pixels(
+            recon.confidence[s], self.cfg.perception.min_relative_confidence
+        )
+        depth = np.where(confident, recon.depth[s].astype(np.float64) * scale, 0.0)
+        depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0)
+        guess = rough_target(
+            mask, depth, recon.K[s], batch.T_base_cams[s], table_z=self.cfg.scale.table_height_base
+        )
+        rgb = recon.sample_to_grid(batch.images[s])
+        colour = np.median(rgb[mask].reshape(-1, 3), axis=0).astype(np.uint8)
+        n, m = len(scene.points_base), len(guess.points_base)
+        return _Fused(
+            points_base=np.concatenate([scene.points_base, guess.points_base]),
+            colors=np.concatenate([scene.colors, np.tile(colour, (m, 1))]).astype(np.uint8),
+            target=np.concatenate([np.zeros(n, bool), np.ones(m, bool)]),
+            object_points_base=guess.points_base,
+            center_base=guess.center_base,
+            scale=scale,
+            scale_source=source,
+            rough=failure,
+        )
 
     def _view_batch(self, best_view: int | None) -> _ViewBatch:
         """The captures in reconstruction order (the anchor first) with their poses and hints."""
@@ -746,18 +845,18 @@ class Episode:
             if recon.is_metric and mask_px >= cfg.perception.min_object_points:
                 # Posed stereo leaves unmatched pixels empty: the target was segmented but has
                 # (almost) no confident depth, e.g. a textureless surface.
-                raise EpisodeFailure(
+                raise SparseTargetFailure(
                     EpisodeStatus.RECONSTRUCTION_FAILED,
                     f"{recon.source}: only {int(masked.sum())} of the target mask's {mask_px} "
                     "pixels have confident depth (textureless or unmatched target)",
                 )
-            raise EpisodeFailure(
+            raise SparseTargetFailure(
                 EpisodeStatus.TARGET_NOT_FOUND,
                 f"only {int(masked.sum())} reconstructed points fall inside the target mask",
             )
         kept, support = self._extract_target(points_base, masked)
         if len(kept) < cfg.perception.min_object_points:
-            raise EpisodeFailure(
+            raise SparseTargetFailure(
                 EpisodeStatus.NO_GRASP,
                 f"object extraction kept {len(kept)} of {int(masked.sum())} target "
                 "points (too few to plan a grasp)",
@@ -814,6 +913,11 @@ class Episode:
     def _grasp(self) -> tuple[EpisodeStatus, str]:
         fused = self.fused
         assert fused is not None
+        if fused.rough is not None:
+            raise EpisodeFailure(
+                fused.rough.status,
+                f"{fused.rough.reason} (still so after {self._nbv_count()} next-best views)",
+            )
         view = self._choose_grasp_view()
         self.grasp_view = view
         T_base_cam = self.captures[view].observation.T_base_cam
