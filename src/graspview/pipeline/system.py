@@ -50,8 +50,8 @@ class GraspView:
         self.planner = self._backend("planner", cfg.backends.planner, planner)
         if getattr(self.reconstructor, "requires_baseline", False):
             self._labels["initial_view"] = (
-                f"stereo pair, {100 * cfg.perception.stereo_baseline_m:g} cm wrist baseline "
-                "(deviation: the paper starts from a single view)"
+                f"stereo pair, {100 * cfg.perception.stereo_baseline_m:g} cm wrist baseline, "
+                "and one for each next-best view (deviation: the paper takes single views)"
             )
         self.truth_visible_fraction = truth_visible_fraction
         if cfg.grasp.planner_input == "truth":
