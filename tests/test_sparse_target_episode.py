@@ -12,22 +12,30 @@ from graspview.perception.mvs import MVSConfig, MVSGeometry
 
 class _BlankTarget(MVSGeometry):
     """Posed stereo that finds no depth on the target in the views taken from the first poses it
-    is given (the initial pair), or in every view (``always``)."""
+    is given (the initial pair), in every view (``always``), or in every view of every call but
+    the first (``after_first``)."""
 
-    def __init__(self, target_id: int, *, always: bool) -> None:
+    def __init__(self, target_id: int, *, always: bool, after_first: bool = False) -> None:
         super().__init__(MVSConfig(grid_width=320))  # grid = image: truth masks line up
         self.target_id = target_id
         self.always = always
+        self.after_first = after_first
         self.blank_poses: np.ndarray | None = None
 
     def reconstruct(self, images, hints=None):
         recon = super().reconstruct(images, hints)
         poses = np.asarray(hints.T_base_cam)
-        if self.blank_poses is None:
+        first = self.blank_poses is None
+        if first:
             self.blank_poses = poses.copy()
         blank = np.zeros(len(poses), bool)
         for i, T in enumerate(poses):
-            blank[i] = self.always or any(np.allclose(T, B, atol=1e-6) for B in self.blank_poses)
+            if self.after_first:
+                blank[i] = not first
+            else:
+                blank[i] = self.always or any(
+                    np.allclose(T, B, atol=1e-6) for B in self.blank_poses
+                )
         on_target = np.stack([t.segmentation == self.target_id for t in hints.truth])
         keep = ~(on_target & blank[:, None, None])
         return replace(
@@ -38,7 +46,7 @@ class _BlankTarget(MVSGeometry):
         )
 
 
-def _run(always: bool, budget: int):
+def _run(always: bool, budget: int, after_first: bool = False):
     from graspview.pipeline import BackendsConfig, GraspView, NBVConfig, PipelineConfig
     from graspview.sim.scene import make_scene
     from graspview.sim.world import CameraConfig
@@ -52,7 +60,7 @@ def _run(always: bool, budget: int):
             geometry="mvs", options={"grounding": {"objects": scene.world.objects}}
         ),
     )
-    geometry = _BlankTarget(names.index(scene.target), always=always)
+    geometry = _BlankTarget(names.index(scene.target), always=always, after_first=after_first)
     return GraspView(config, reconstructor=geometry).run(scene.robot, "the mango")
 
 
@@ -113,3 +121,12 @@ def test_without_a_view_to_take_the_initial_failure_is_the_status(monkeypatch) -
     assert result.status.value == "reconstruction_failed"
     assert "no view could be taken to look again" in result.reason, result.reason
     assert result.nbv_count == 0 and result.object_points == 0
+
+
+def test_a_later_view_that_loses_the_target_keeps_the_earlier_cloud(monkeypatch) -> None:
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    result = _run(always=False, budget=1, after_first=True)
+    assert result.nbv_count == 1
+    # planned on the initial pair's target points, not ended by the next view's empty target
+    assert result.status.value != "reconstruction_failed", result.reason
+    assert result.object_points >= 30
