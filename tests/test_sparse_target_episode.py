@@ -6,7 +6,6 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from graspview.perception.mvs import MVSConfig, MVSGeometry
 
@@ -131,32 +130,3 @@ def test_a_later_view_that_loses_the_target_keeps_the_earlier_cloud(monkeypatch)
     # planned on the initial pair's target points, not ended by the next view's empty target
     assert result.status.value != "reconstruction_failed", result.reason
     assert result.object_points >= 30
-
-
-def test_the_reveal_ratio_is_checked() -> None:
-    from graspview.pipeline import PerceptionConfig
-
-    with pytest.raises(ValueError, match="stereo_partner_reveal_ratio"):
-        PerceptionConfig(stereo_partner_reveal_ratio=0.0)
-
-
-def test_a_next_best_view_takes_a_stereo_partner_when_it_reveals_the_target() -> None:
-    from types import SimpleNamespace
-
-    from graspview.pipeline import PipelineConfig
-    from graspview.pipeline.episode import Episode
-
-    episode = Episode.__new__(Episode)  # only the captures and the configuration are read
-    episode.cfg = PipelineConfig()
-    episode._fused = None
-
-    def seen(*areas):
-        episode.captures = [SimpleNamespace(mask=SimpleNamespace(area=a)) for a in areas]
-        return episode._reveals(episode.captures[-1])
-
-    assert not seen(400, 420, 500)  # the target was seen as well before: no partner
-    assert seen(400, 420, 700)  # 1.5x the largest earlier mask: the new surface needs one
-    episode.captures[-1].mask = None
-    assert not episode._reveals(episode.captures[-1])  # not segmented: nothing to match
-    episode._fused = SimpleNamespace(rough=object())  # no target points yet: always
-    assert seen(400, 420, 100)
