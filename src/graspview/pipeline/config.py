@@ -61,9 +61,6 @@ class PerceptionConfig:
     # in results.
     stereo_baseline_m: float = 0.05
     """Wrist motion along the camera's x (or -x, y, -y) for a triangulating geometry's partner."""
-    stereo_partner_reveal_ratio: float = 1.5
-    """A next-best view takes its own stereo partner when its target mask is this many times the
-    largest earlier one (or the target had no points of its own yet)."""
     # Flying pixels at depth edges otherwise wall the target in and every grasp "collides", while
     # a plain percentile cut would also drop whole surfaces the model is merely less sure of (the
     # translucent bottle).
@@ -79,10 +76,6 @@ class PerceptionConfig:
     def __post_init__(self) -> None:
         if not 0.0 < self.stereo_baseline_m <= 0.3:
             raise ValueError(f"stereo_baseline_m must be in (0, 0.3], got {self.stereo_baseline_m}")
-        if not self.stereo_partner_reveal_ratio > 0:
-            raise ValueError(
-                f"stereo_partner_reveal_ratio must be > 0, got {self.stereo_partner_reveal_ratio}"
-            )
 
 
 @dataclass(frozen=True)

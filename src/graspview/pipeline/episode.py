@@ -580,26 +580,13 @@ class Episode:
         cap = self._capture("nbv")
         self._segment(cap, required=False)
         nbv_view = len(self.captures) - 1
-        if getattr(self.system.reconstructor, "requires_baseline", False) and self._reveals(cap):
+        if getattr(self.system.reconstructor, "requires_baseline", False):
+            # Stereo needs a short baseline: the views before are tens of degrees away.
             self._capture_stereo_partner(required=False)
         step = len(self.nbv_steps)
         self.say(f"NBV {step}: multi-view reconstruction of {len(self.captures)} views")
         self.fused = self._reconstruct(best_view=nbv_view)
         return True
-
-    def _reveals(self, cap: _Capture) -> bool:
-        """Whether a next-best view shows target surface no earlier view could match: the target
-        had no points of its own yet, or this view's mask is ``stereo_partner_reveal_ratio``
-        times the largest earlier one. Stereo needs a short-baseline partner for that surface;
-        the earlier views are tens of degrees away, and where they saw the target as well, a
-        partner adds only its narrow-baseline noise."""
-        if self.fused is not None and self.fused.rough is not None:
-            return True
-        if cap.mask is None:
-            return False
-        earlier = [c.mask.area for c in self.captures[:-1] if c.mask is not None]
-        ratio = self.cfg.perception.stereo_partner_reveal_ratio
-        return cap.mask.area > ratio * max(earlier, default=0)
 
     def _feasibility(self, candidates: NDArray[np.float64]) -> tuple[NDArray[np.bool_], list[str]]:
         observed = np.stack([c.observation.T_base_cam[:3, 3] for c in self.captures])
