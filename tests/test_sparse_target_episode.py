@@ -130,3 +130,28 @@ def test_a_later_view_that_loses_the_target_keeps_the_earlier_cloud(monkeypatch)
     # planned on the initial pair's target points, not ended by the next view's empty target
     assert result.status.value != "reconstruction_failed", result.reason
     assert result.object_points >= 30
+
+
+def test_a_refused_view_is_replaced_by_the_next_while_the_target_has_no_points(
+    monkeypatch,
+) -> None:
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    from graspview.robots.base import MotionResult, MotionStatus
+    from graspview.sim.robot import SimRobot
+
+    move = SimRobot.move_camera_to
+    refused: list[np.ndarray] = []
+
+    def refuse_the_first_far_move(self, T):  # the check passed; the move itself fails once
+        if not refused and np.linalg.norm(T[:3, 3] - self.T_base_cam()[:3, 3]) > 0.08:
+            refused.append(T)
+            return MotionResult(MotionStatus.IK_FAILED, "refused by the test")
+        return move(self, T)
+
+    monkeypatch.setattr(SimRobot, "move_camera_to", refuse_the_first_far_move)
+    result = _run(always=True, budget=1)
+    assert len(refused) == 1 and result.nbv_count == 1
+    chosen = result.nbv_steps[0].chosen
+    assert chosen is not None
+    assert not np.allclose(result.nbv_steps[0].candidates[chosen].T_base_cam, refused[0])
+    assert "still so after 1 next-best views" in result.reason

@@ -114,6 +114,10 @@ class _Fused:
     rough: SparseTargetFailure | None = None
 
 
+#: Moves to next-best views refused in one step before a target without points gives up.
+MAX_REFUSED_VIEWS = 3
+
+
 def _planned_on(fused: _Fused | None) -> bool:
     """Whether ``fused`` holds the target's own points (not a rough stand-in for its place)."""
     return fused is not None and fused.rough is None
@@ -153,6 +157,7 @@ class Episode:
         self.chosen: AttemptRecord | None = None
         self.grasp_T_base_tcp: NDArray[np.float64] | None = None
         self.stage_errors: list[tuple[BaseException, str]] = []
+        self.nbv_end = ""  # why the NBV loop ended early, when a move or the candidates failed
 
     @property
     def fused(self) -> _Fused | None:
@@ -456,7 +461,45 @@ class Episode:
             )
             return False
         self.say(f"NBV {step + 1}: moving to candidate {best} (S={combined[best]:.3f})")
-        return self._move_to_view(checked_view_target(candidates, feasible, combined, best), best)
+        if self._move_to_view(checked_view_target(candidates, feasible, combined, best), best):
+            return True
+        if fused.rough is None:
+            return False
+        # Without the target's points a refused view must not end the episode: the next ones.
+        return self._next_feasible_view(step, candidates, feasible, combined, best)
+
+    def _next_feasible_view(
+        self,
+        step: int,
+        candidates: NDArray[np.float64],
+        feasible: NDArray[np.bool_],
+        combined: NDArray[np.float64],
+        refused: int,
+    ) -> bool:
+        """Move to the best-scored feasible candidates after ``refused``, in turn, until one move
+        is accepted (True; the step records it as chosen) or ``MAX_REFUSED_VIEWS`` were refused."""
+        order = np.argsort(-np.where(feasible, combined, -np.inf), kind="stable")
+        tried = 1
+        for i in (int(k) for k in order if feasible[k] and k != refused):
+            if tried >= MAX_REFUSED_VIEWS:
+                break
+            tried += 1
+            self.say(f"NBV {step + 1}: moving to candidate {i} instead (S={combined[i]:.3f})")
+            if self._move_to_view(checked_view_target(candidates, feasible, combined, i), i):
+                return True
+        return False
+
+    def _mark_chosen(self, index: int) -> None:
+        """Record candidate ``index`` as the current step's chosen view (the one moved to)."""
+        last = self.nbv_steps[-1]
+        if last.chosen == index:
+            return
+        images = list(self.candidate_images[-1])
+        if last.chosen is not None:
+            images[last.chosen] = replace(images[last.chosen], chosen=False)
+        images[index] = replace(images[index], chosen=True)
+        self.candidate_images[-1] = tuple(images)
+        self.nbv_steps[-1] = replace(last, chosen=index)
 
     def _sample_candidates(
         self, step: int, current: NDArray[np.float64], fused: _Fused
@@ -497,6 +540,7 @@ class Episode:
                 f"({reason_summary(reasons)})",
             )
         self.say("no feasible candidate: NBV loop ends")
+        self.nbv_end = "no NBV candidate was feasible"
         return False
 
     def _score_candidates(
@@ -576,7 +620,9 @@ class Episode:
         if not motion.ok:
             # Checked moments ago; a refusal now is reported and ends the NBV loop, nothing moves.
             self.say(f"move to the chosen view refused: {motion.status.value} {motion.reason}")
+            self.nbv_end = f"the move to a chosen view was refused ({motion.status.value})"
             return False
+        self._mark_chosen(best)
         cap = self._capture("nbv")
         self._segment(cap, required=False)
         nbv_view = len(self.captures) - 1
@@ -916,7 +962,8 @@ class Episode:
         if fused.rough is not None:
             raise EpisodeFailure(
                 fused.rough.status,
-                f"{fused.rough.reason} (still so after {self._nbv_count()} next-best views)",
+                f"{fused.rough.reason} (still so after {self._nbv_count()} next-best views"
+                + (f"; {self.nbv_end})" if self.nbv_end else ")"),
             )
         view = self._choose_grasp_view()
         self.grasp_view = view
