@@ -12,7 +12,7 @@ import math
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeGuard
 
 import numpy as np
 from numpy.typing import NDArray
@@ -118,7 +118,7 @@ class _Fused:
 MAX_REFUSED_VIEWS = 3
 
 
-def _planned_on(fused: _Fused | None) -> bool:
+def _planned_on(fused: _Fused | None) -> TypeGuard[_Fused]:
     """Whether ``fused`` holds the target's own points (not a rough stand-in for its place)."""
     return fused is not None and fused.rough is None
 
@@ -219,9 +219,7 @@ class Episode:
             fusion=dict(self.fusion),
             chosen_grasp=self.chosen,
             attempts=tuple(self.attempts),
-            object_points=0
-            if fused is None or fused.rough is not None
-            else len(fused.object_points_base),
+            object_points=len(fused.object_points_base) if _planned_on(fused) else 0,
             timings_ms=self.timer.as_dict(),
             scene=self.scene,
             seed=self.cfg.seed,
@@ -242,9 +240,7 @@ class Episode:
             candidate_images=tuple(self.candidate_images),
             fused_points_base=None if fused is None else fused.points_base,
             fused_colors=None if fused is None else fused.colors,
-            object_points_base=None
-            if fused is None or fused.rough is not None
-            else fused.object_points_base,
+            object_points_base=fused.object_points_base if _planned_on(fused) else None,
             grasp_T_base_tcp=self.grasp_T_base_tcp,
             K=self.robot.K,
             T_base_cam=tuple(c.observation.T_base_cam for c in self.captures),
