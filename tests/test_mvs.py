@@ -8,12 +8,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from graspview.errors import GraspViewError
 from graspview.geometry.motion_scale import fit_scale
 from graspview.geometry.se3 import axis_angle_to_matrix, inv_pose, make_pose, rot_y
 from graspview.perception.base import InvalidImageError, ReconstructionHints
 from graspview.perception.mvs import (
     MVSConfig,
     MVSGeometry,
+    MVSInputError,
     MVSStatus,
     StereoFailedError,
     pair_geometry,
@@ -224,9 +226,9 @@ def test_bad_inputs() -> None:
     geometry = MVSGeometry(_config())
     with pytest.raises(StereoFailedError, match="single_view"):
         geometry.reconstruct(images[:1], ReconstructionHints(K=K[None], T_base_cam=np.eye(4)[None]))
-    with pytest.raises(ValueError, match="needs the camera of every image"):
+    with pytest.raises(MVSInputError, match="needs the camera of every image"):
         geometry.reconstruct(images, None)
-    with pytest.raises(ValueError, match="cover all 2 images"):
+    with pytest.raises(MVSInputError, match="cover all 2 images"):
         geometry.reconstruct(images, ReconstructionHints(K=K[None], T_base_cam=hints.T_base_cam))
     with pytest.raises(InvalidImageError):
         geometry.reconstruct([images[0], images[1][:, :-1]], hints)
@@ -239,8 +241,20 @@ def test_bad_inputs() -> None:
         )
     bad = hints.T_base_cam.copy()
     bad[1, :3, :3] *= 2.0
-    with pytest.raises(ValueError):
+    with pytest.raises(MVSInputError, match=r"hints.T_base_cam.* not a rigid transform"):
         geometry.reconstruct(images, ReconstructionHints(K=hints.K, T_base_cam=bad))
+    # intrinsics of an image twice the size (principal point at the corner), and of half the size
+    for factor in (2.0, 0.5):
+        other = hints.K.copy()
+        other[1, :2] *= factor
+        with pytest.raises(MVSInputError, match=r"hints.K\[1\] .* another image size"):
+            geometry.reconstruct(images, ReconstructionHints(K=other, T_base_cam=hints.T_base_cam))
+    singular = hints.K.copy()
+    singular[0, 0, 0] = 0.0
+    with pytest.raises(MVSInputError, match=r"hints.K\[0\] must have positive focal"):
+        geometry.reconstruct(images, ReconstructionHints(K=singular, T_base_cam=hints.T_base_cam))
+    # every input error is the project's typed error (and still a ValueError for older callers)
+    assert issubclass(MVSInputError, GraspViewError) and issubclass(MVSInputError, ValueError)
     with pytest.raises(ValueError, match="window"):
         MVSConfig(window=4)
     with pytest.raises(ValueError, match="depth_range_m"):

@@ -48,12 +48,55 @@ def test_real_views_depth_error_and_completeness(shelf) -> None:
         assert result.views[s].status.value == "ok"
         err = depth_errors(recon, s, folder.depth[i])
         assert err.size > 10000
-        assert np.median(np.abs(err)) < 0.016  # issue 16: <= 1.5 %
+        assert np.median(np.abs(err)) < 0.014  # issue 16: <= 1.5 %; measured 1.05-1.20 %
         for name, least in (("kleenex_tissue_box", 0.5), ("creativity_chenille_stems", 0.6)):
             mask = folder.masks[name][i]
             if mask is not None and mask.any():
                 grid = recon.mask_to_grid(mask)
                 assert (recon.confidence[s][grid] > 0).mean() >= least, (name, i)
+
+
+def test_real_views_reference_registration_is_checked_against_image_points(shelf) -> None:
+    # The sensor's depth of these three views sits within 2 px of their images: the check finds
+    # no offset worth the name, and moving the reference by it changes the error by < 0.1 pp.
+    from graspview.bench.mvs_quality import (
+        depth_errors,
+        reference_registration,
+        shifted_reference,
+    )
+
+    folder, idx, result = shelf
+    observed = result.refinement.observed_depths
+    for s, i in enumerate(idx):
+        found = reference_registration(observed[observed[:, 0] == s, 1:], folder.depth[i])
+        assert found is not None and found[1] >= 100
+        (du, dv), _ = found
+        assert abs(du) <= 2 and abs(dv) <= 2, (i, du, dv)
+        raw = np.median(np.abs(depth_errors(result.reconstruction, s, folder.depth[i])))
+        moved = shifted_reference(folder.depth[i], (du, dv))
+        at_shift = np.median(np.abs(depth_errors(result.reconstruction, s, moved)))
+        assert abs(at_shift - raw) < 0.001
+
+
+@pytest.mark.slow
+def test_all_ten_views_figures_and_the_misregistered_reference() -> None:
+    # Issue 16's figures on the ten views (bench mvs-quality --data), and what the bias of the
+    # five views right of the shelf's centre is: their sensor depth sits 4-6 px left of their
+    # images (the pose refinement's feature points say so, the dense stereo playing no part), and
+    # against the reference moved back the error of every view is about 1 %.
+    from graspview.bench.mvs_quality import mvs_quality_folder
+
+    payload = mvs_quality_folder(DATA)
+    rows = {r["view"][-2:]: r for r in payload["rows"]}
+    assert len(rows) == 10 and all(r["status"] == "ok" for r in rows.values())
+    assert payload["summary"]["worst_median_rel_error"] < 0.016
+    for view, row in rows.items():
+        du, _ = row["reference_shift_px"]
+        assert (du <= -3) if view in ("03", "04", "05", "13", "14") else (abs(du) <= 3), row
+        assert row["median_rel_error_at_shift"] < 0.0125, row
+    completeness = payload["summary"]["min_completeness"]
+    assert completeness["kleenex_tissue_box"] >= 0.5
+    assert completeness["creativity_chenille_stems"] >= 0.6
 
 
 def test_real_views_metric_frames_check_against_kinematics(shelf) -> None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import statistics
 import time
+import warnings
 from typing import Any
 
 import numpy as np
@@ -191,6 +192,74 @@ def depth_errors(recon: Any, view: int, depth_ref_m: Any) -> Any:
     return (z - z_ref) / z_ref
 
 
+#: Largest registration offset (input pixels, each axis) searched between a reference depth and
+#: its image, and the fewest sparse points the search needs.
+REGISTRATION_SEARCH_PX = 8
+REGISTRATION_MIN_POINTS = 50
+REGISTRATION_TIE = 0.05
+
+
+def shifted_reference(depth_ref_m: Any, shift_px: tuple[int, int]) -> Any:
+    """The reference depth moved by ``shift_px = (du, dv)``: the value for image pixel ``(u, v)``
+    is the reference's at ``(u + du, v + dv)`` (0 where that falls outside)."""
+    ref = np.asarray(depth_ref_m, dtype=np.float64)
+    du, dv = (int(x) for x in shift_px)
+    H, W = ref.shape
+    out = np.zeros_like(ref)
+    out[max(0, -dv) : min(H, H - dv), max(0, -du) : min(W, W - du)] = ref[
+        max(0, dv) : min(H, H + dv), max(0, du) : min(W, W + du)
+    ]
+    return out
+
+
+def reference_registration(
+    observed: Any, depth_ref_m: Any, search_px: int = REGISTRATION_SEARCH_PX
+) -> tuple[tuple[int, int], int] | None:
+    """The integer offset ``(du, dv)`` (input pixels) at which a reference depth best agrees
+    with sparse depths measured from the images, and how many points decided it (``None`` below
+    ``REGISTRATION_MIN_POINTS``).
+
+    ``observed`` (N, 3): u, v and camera z of the pose refinement's feature points in this view
+    (:attr:`~graspview.perception.pose_refinement.PoseRefinement.observed_depths`): their
+    pixels are exactly where the image shows them, and the dense stereo being measured plays no
+    part. A sensor's depth registered to the colour camera can sit a few pixels off it (a
+    registration or timing error); on a surface slanted across the image that reads as a depth
+    error of the slant times the offset, of either sign, which no RGB method can remove. The
+    offset minimises the median relative difference, each point against the median of the
+    reference's valid pixels in the 3x3 window at its shifted position; of the offsets within
+    ``REGISTRATION_TIE`` of the best, the smallest is taken (a few hundred points pin an offset
+    along a direction only where surfaces slant along it: the rest is no evidence of a shift).
+    """
+    ref = np.asarray(depth_ref_m, dtype=np.float64)
+    obs = np.asarray(observed, dtype=np.float64).reshape(-1, 3)
+    if len(obs) < REGISTRATION_MIN_POINTS:
+        return None
+    H, W = ref.shape
+    u0, v0 = np.rint(obs[:, 0]).astype(np.int64), np.rint(obs[:, 1]).astype(np.int64)
+    scores: dict[tuple[int, int], tuple[float, int]] = {}
+    for dv in range(-search_px, search_px + 1):
+        for du in range(-search_px, search_px + 1):
+            window = np.stack([
+                ref[np.clip(v0 + dv + a, 0, H - 1), np.clip(u0 + du + b, 0, W - 1)]
+                for a in (-1, 0, 1) for b in (-1, 0, 1)
+            ])  # fmt: skip
+            window[window <= 0] = np.nan
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # an all-empty window: NaN
+                z_ref = np.nanmedian(window, axis=0)
+            ok = np.isfinite(z_ref)
+            if ok.sum() < REGISTRATION_MIN_POINTS:
+                continue
+            score = float(np.median(np.abs(obs[ok, 2] / z_ref[ok] - 1.0)))
+            scores[(du, dv)] = (score, int(ok.sum()))
+    if not scores:
+        return None
+    best = min(score for score, _ in scores.values())
+    tied = [k for k, (score, _) in scores.items() if score <= (1.0 + REGISTRATION_TIE) * best]
+    shift = min(tied, key=lambda k: (k[0] ** 2 + k[1] ** 2, k))
+    return shift, scores[shift][1]
+
+
 def _view_picture(image: Any, depth_ref: Any, recon: Any, view: int) -> Any:
     """RGB | reference depth | mvs depth | signed relative error, one PNG-ready uint8 image."""
     import matplotlib
@@ -323,6 +392,7 @@ def _folder_view_row(folder: Any, s: int, result: Any, wall: float) -> dict[str,
             signed_median_rel_error=float(np.median(err)) if a.size else None,
             outlier_fraction=float(np.mean(a > FOLDER_OUTLIER_REL)) if a.size else None,
         )
+        row.update(_registration_entry(result.refinement, s, ref, recon))
     for name, masks in folder.masks.items():
         mask = masks[s]
         if mask is None or not mask.any():
@@ -336,12 +406,37 @@ def _folder_view_row(folder: Any, s: int, result: Any, wall: float) -> dict[str,
     return row
 
 
+def _registration_entry(refinement: Any, s: int, ref: Any, recon: Any) -> dict[str, Any]:
+    """The reference's registration offset against the sparse image points of view ``s`` and
+    the depth errors with the reference moved by it (a diagnostic beside the raw figures)."""
+    entry: dict[str, Any] = {"reference_shift_px": None, "median_rel_error_at_shift": None,
+                             "signed_median_rel_error_at_shift": None}  # fmt: skip
+    observed = None if refinement is None else refinement.observed_depths
+    if observed is None or not len(observed):
+        return entry
+    found = reference_registration(observed[observed[:, 0] == s, 1:], ref)
+    if found is None:
+        return entry
+    shift, points = found
+    err = depth_errors(recon, s, shifted_reference(ref, shift))
+    if err.size:
+        entry.update(
+            reference_shift_px=list(shift),
+            registration_points=points,
+            median_rel_error_at_shift=float(np.median(np.abs(err))),
+            signed_median_rel_error_at_shift=float(np.median(err)),
+        )
+    return entry
+
+
 def _folder_summary(
     folder: Any, rows: list[dict[str, Any]], result: Any, wall: float
 ) -> dict[str, Any]:
     """The folder's summary over the views with parallax and reference depth."""
     S = len(folder.images)
     used = [r for r in rows if r["has_parallax"] and r.get("median_rel_error") is not None]
+    at_shift = [r["median_rel_error_at_shift"] for r in used
+                if r.get("median_rel_error_at_shift") is not None]  # fmt: skip
     return {
         "views": S,
         "views_with_parallax": len(used),
@@ -349,6 +444,7 @@ def _folder_summary(
         "median_of_median_rel_errors": (
             float(np.median([r["median_rel_error"] for r in used])) if used else None
         ),
+        "worst_median_rel_error_at_shift": max(at_shift, default=None),
         "min_completeness": {
             name: min(
                 (r["objects"][name]["completeness"] for r in used if name in r["objects"]),
@@ -400,6 +496,8 @@ def _folder_table(payload: dict[str, Any]) -> list[list[str]]:
                 _pct(r.get("p90_rel_error"), 1),
                 _pct(r.get("signed_median_rel_error")),
                 _pct(r.get("outlier_fraction"), 1),
+                _shift(r.get("reference_shift_px")),
+                _pct(r.get("median_rel_error_at_shift")),
                 _pct(r["completeness"], 0),
                 *(_pct(r["objects"].get(o, {}).get("completeness"), 0) for o in objects),
                 f"{r['wall_s']:.2f}",
@@ -410,8 +508,13 @@ def _folder_table(payload: dict[str, Any]) -> list[list[str]]:
 
 def _folder_header(payload: dict[str, Any]) -> list[str]:
     objects = sorted({o for r in payload["rows"] for o in r["objects"]})
-    return ["view", "status", "neighbours", "median err", "p90 err", "bias", ">5 %",
-            "complete", *(f"complete {o}" for o in objects), "s/view"]  # fmt: skip
+    return ["view", "status", "neighbours", "median err", "p90 err", "bias", ">5 %", "ref shift",
+            "err at shift", "complete", *(f"complete {o}" for o in objects),
+            "s/view"]  # fmt: skip
+
+
+def _shift(shift: Any) -> str:
+    return "-" if shift is None else f"{shift[0]:+d},{shift[1]:+d} px"
 
 
 def _folder_report(payload: dict[str, Any], pictures: list[str]) -> str:
@@ -445,7 +548,11 @@ def _folder_report(payload: dict[str, Any], pictures: list[str]) -> str:
         f"{s['wall_s_per_view']:.2f} s per view.</p><p class='note'>Pose refinement: "
         f"{escape(str(s['pose_refinement']))}</p><h2>Views</h2><table><tr>{header}</tr>{body}"
         f"</table><p class='note'>bias: signed median (mvs minus reference); &gt;5 %: share of "
-        f"compared confident pixels off by more than 5 %; completeness: share of the view's "
+        f"compared confident pixels off by more than 5 %; ref shift: the offset (du, dv) at "
+        f"which the reference depth best agrees with the pose refinement's sparse image points "
+        f"(a registration error of the reference; the dense stereo plays no part in it); err at "
+        f"shift: the median error against the reference moved by it (a diagnostic: the figures "
+        f"are the raw ones); completeness: share of the view's "
         f"(or the object's) grid pixels with confident depth.</p><h2>Pictures</h2>"
         f"<div>{figures}</div><h2>Configuration</h2><p class='note'>"
         f"{escape(payload['config'])}</p></body></html>"
@@ -480,6 +587,11 @@ def mvs_quality_folder_command(data: Any, depth_scale: float, out: Any, json_out
         + ", ".join(f"{o} {_pct(v, 0)}" for o, v in s["min_completeness"].items())
         + f"; {s['wall_s_per_view']:.2f} s per view"
     )
+    if s.get("worst_median_rel_error_at_shift") is not None:
+        print(
+            f"against the reference moved by its registration offset (ref shift): worst median "
+            f"error {_pct(s['worst_median_rel_error_at_shift'])}"
+        )
     print(f"pose refinement: {s['pose_refinement']}")
     if "report" in payload:
         print(f"wrote {payload['report']}")

@@ -66,6 +66,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from graspview.errors import GraspViewError
 from graspview.geometry.camera import check_intrinsics, scale_intrinsics
 from graspview.geometry.se3 import check_pose, inv_pose
 from graspview.perception.base import (
@@ -244,6 +245,16 @@ class MVSResult:
             f"view {i}: {v.status.value}" + (f" ({v.detail})" if v.detail else "")
             for i, v in enumerate(self.views)
         )
+
+
+class MVSInputError(GraspViewError, ValueError):
+    """The cameras given to posed stereo cannot be used: missing or of the wrong shape, a pose
+    that is not rigid, intrinsics that do not fit the images (the message names which)."""
+
+
+#: A principal point farther than this share of the image size from its centre means intrinsics
+#: of another image size (2x or 0.5x puts it at a corner or a quarter; real cameras: a few %).
+MAX_PRINCIPAL_OFFSET = 0.2
 
 
 class StereoFailedError(ReconstructionFailedError):
@@ -467,7 +478,7 @@ class MVSGeometry:
             if image.shape[:2] != hw:
                 raise InvalidImageError(f"images[{i}] is {image.shape[:2]}, images[0] is {hw}")
         if hints is None or hints.K is None or hints.T_base_cam is None:
-            raise ValueError(
+            raise MVSInputError(
                 "the 'mvs' geometry backend needs the camera of every image: "
                 "ReconstructionHints with K (S, 3, 3) and T_base_cam (S, 4, 4)"
             )
@@ -475,17 +486,23 @@ class MVSGeometry:
         K = np.asarray(hints.K, dtype=np.float64)
         T = np.asarray(hints.T_base_cam, dtype=np.float64)
         if K.shape != (S, 3, 3) or T.shape != (S, 4, 4):
-            raise ValueError(
+            raise MVSInputError(
                 f"hints must cover all {S} images: got K {K.shape}, T_base_cam {T.shape}"
             )
-        for i in range(S):
-            check_intrinsics(K[i], f"hints.K[{i}]")
-        check_pose(T, "hints.T_base_cam", batch=True)
+        try:
+            for i in range(S):
+                check_intrinsics(K[i], f"hints.K[{i}]")
+            check_pose(T, "hints.T_base_cam", batch=True)
+        except ValueError as exc:
+            raise MVSInputError(str(exc)) from exc
+        _check_principal_points(K, hw)
         depth_range = self.config.depth_range_m
         if hints.depth_range_m is not None:
             near, far = (float(x) for x in hints.depth_range_m)
             if not (np.isfinite(near) and np.isfinite(far) and 0.0 < near < far):
-                raise ValueError(f"hints.depth_range_m must be 0 < near < far, got {(near, far)}")
+                raise MVSInputError(
+                    f"hints.depth_range_m must be 0 < near < far, got {(near, far)}"
+                )
             depth_range = (near, far)
         return K, T, depth_range
 
@@ -827,6 +844,20 @@ class MVSGeometry:
             )
         closest = usable[0][0]
         return [n for p, n in usable if p <= cfg.max_parallax_ratio * closest], None
+
+
+def _check_principal_points(K: NDArray[np.float64], hw: tuple[int, ...]) -> None:
+    """:class:`MVSInputError` when a principal point lies far from the image centre: intrinsics
+    of another image size (calibrated at another resolution, or the image resized)."""
+    H, W = int(hw[0]), int(hw[1])
+    for i, Ki in enumerate(K):
+        off_x = abs(Ki[0, 2] - 0.5 * (W - 1)) / W
+        off_y = abs(Ki[1, 2] - 0.5 * (H - 1)) / H
+        if max(off_x, off_y) > MAX_PRINCIPAL_OFFSET:
+            raise MVSInputError(
+                f"hints.K[{i}] puts the principal point at ({Ki[0, 2]:.1f}, {Ki[1, 2]:.1f}) px, "
+                f"far from the centre of the {W}x{H} images: intrinsics of another image size?"
+            )
 
 
 def _mismatched(

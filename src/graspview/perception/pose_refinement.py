@@ -37,7 +37,7 @@ from __future__ import annotations
 import hashlib
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -112,7 +112,11 @@ class PoseRefinement:
     given / returned poses (input pixels); ``rotation_change_deg`` / ``centre_change_m`` (S,):
     the correction per view; ``depth_range_m`` (S, 2): the 2nd and 98th percentile depth of the
     points each view sees (0 where it sees fewer than 20); ``K`` (S, 3, 3): the intrinsics to use
-    (input pixels), the given ones with their focal lengths times ``focal_scale``."""
+    (input pixels), the given ones with their focal lengths times ``focal_scale``;
+    ``observed_depths`` (N, 4): view, u, v (input pixels) and camera z (metres) of every track
+    observation the returned poses explain (within twice ``ransac_px``): sparse depth from the
+    images alone, at the features' own pixels (what ``bench mvs-quality`` checks a reference
+    depth's registration against)."""
 
     T_base_cam: FloatArray
     applied: bool
@@ -126,6 +130,7 @@ class PoseRefinement:
     depth_range_m: FloatArray
     K: FloatArray
     focal_scale: float = 1.0
+    observed_depths: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
 
 
 def _grey(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
@@ -294,7 +299,7 @@ class PoseRefiner:
             ranges = _depth_ranges(K, T_in, X, tracks.v, tracks.p, good, S)
             return _unchanged(
                 T_in, K, f"the given poses explain the matches (median {before:.2f} px)",
-                n_tracks, n_obs, before, ranges,
+                n_tracks, n_obs, before, ranges, _observed_depths(T_in, X, tracks, good),
             )  # fmt: skip
         return self._adjust(K, T_in, X, tracks, before)
 
@@ -382,8 +387,8 @@ class PoseRefiner:
         after = float(np.median(err_after))
         rot = np.degrees(rotation_angle(T_in[:, :3, :3], T_out[:, :3, :3]))
         shift = np.linalg.norm(T_out[:, :3, 3] - T_in[:, :3, 3], axis=1)
-        ranges = _depth_ranges(K_out, T_out, X, v_arr, p_arr, err_after <= 2.0 * cfg.ransac_px,
-                               S)  # fmt: skip
+        good = err_after <= 2.0 * cfg.ransac_px
+        ranges = _depth_ranges(K_out, T_out, X, v_arr, p_arr, good, S)
         refused = self._refusal(before, after, rot, shift, focal_scale)
         if refused is not None:
             return _unchanged(T_in, K, refused, tracks.count, len(v_arr), before, ranges)
@@ -396,7 +401,7 @@ class PoseRefiner:
             f"-> {after:.2f} px, largest correction {rot.max():.2f} deg / "
             f"{1000 * shift.max():.1f} mm" + focal,
             tracks.count, len(v_arr), before, after, rot, shift, ranges, K_out,
-            float(focal_scale),
+            float(focal_scale), _observed_depths(T_out, X, tracks, good),
         )  # fmt: skip
 
     def _bundle_adjust(
@@ -476,12 +481,14 @@ def _unchanged(
     obs: int = 0,
     before: float = np.nan,
     depth_range_m: FloatArray | None = None,
+    observed_depths: FloatArray | None = None,
 ) -> PoseRefinement:
     """The given poses and intrinsics, kept, and why."""
     S = len(T_in)
     return PoseRefinement(
         T_in.copy(), False, reason, tracks, obs, before, before, np.zeros(S), np.zeros(S),
         np.zeros((S, 2)) if depth_range_m is None else depth_range_m, K.copy(), 1.0,
+        np.zeros((0, 4)) if observed_depths is None else observed_depths,
     )  # fmt: skip
 
 
@@ -554,6 +561,17 @@ def _weak_mode_prior(information: FloatArray, cfg: PoseRefinementConfig) -> Floa
         return None
     strong = (weak @ weak.T) / (0.1 * cfg.weak_mode_tol) ** 2
     return strong * np.outer(D, D)
+
+
+def _observed_depths(
+    T_base_cam: FloatArray, X: FloatArray, tracks: _Tracks, good: NDArray[np.bool_]
+) -> FloatArray:
+    """(N, 4): view, u, v and camera z of the ``good`` observations of the points ``X``."""
+    T_cam_base = inv_pose(T_base_cam)[tracks.v[good]]
+    Xg = X[tracks.p[good]]
+    z = np.einsum("nj,nj->n", T_cam_base[:, 2, :3], Xg) + T_cam_base[:, 2, 3]
+    uv = tracks.uv[good]
+    return np.column_stack([tracks.v[good], uv, z])[z > 0]
 
 
 def _depth_ranges(
