@@ -69,8 +69,8 @@ def test_real_views_reference_registration_is_checked_against_image_points(shelf
     observed = result.refinement.observed_depths
     for s, i in enumerate(idx):
         found = reference_registration(observed[observed[:, 0] == s, 1:], folder.depth[i])
-        assert found is not None and found[1] >= 100
-        (du, dv), _ = found
+        assert found is not None and found.points >= 100 and found.shift_px is not None
+        du, dv = found.shift_px
         assert abs(du) <= 2 and abs(dv) <= 2, (i, du, dv)
         raw = np.median(np.abs(depth_errors(result.reconstruction, s, folder.depth[i])))
         moved = shifted_reference(folder.depth[i], (du, dv))

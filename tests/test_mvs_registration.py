@@ -41,23 +41,37 @@ def test_a_known_offset_is_found_and_undone() -> None:
     ref = _misregistered(depth, (-5, 2))
     found = reference_registration(_points(depth, 300), ref)
     assert found is not None
-    shift, points = found
-    assert shift == (-5, 2) and points > 250
-    moved = shifted_reference(ref, shift)
+    assert found.shift_px == (-5, 2) and found.points > 250 and found.median_rel_diff < 0.005
+    moved = shifted_reference(ref, found.shift_px)
     both = (moved > 0) & (depth > 0)
     np.testing.assert_allclose(moved[both], depth[both], rtol=1e-12)
 
 
 def test_a_registered_reference_gives_no_offset() -> None:
     depth = _plane(0.0012, 0.0006)
-    assert reference_registration(_points(depth, 300), _misregistered(depth, (0, 0)))[0] == (0, 0)
+    found = reference_registration(_points(depth, 300), _misregistered(depth, (0, 0)))
+    assert found is not None and found.shift_px == (0, 0)
 
 
 def test_an_offset_no_slant_reveals_is_not_claimed() -> None:
     # Slanted only across u: a vertical offset changes nothing, so none is reported.
     depth = _plane(0.0012, 0.0)
-    shift, _ = reference_registration(_points(depth, 300), _misregistered(depth, (3, 4)))
-    assert shift == (3, 0)
+    found = reference_registration(_points(depth, 300), _misregistered(depth, (3, 4)))
+    assert found is not None and found.shift_px == (3, 0)
+
+
+def test_a_scale_difference_is_not_called_a_registration() -> None:
+    # Points 4 % (8 %) deeper than the reference everywhere: the search runs to its border trying
+    # to explain that by the slant (or cannot bring it under 2 %), and gives no offset.
+    depth = _plane(0.0012, 0.0006)
+    for scale, why in ((1.04, "beyond 8 px"), (1.08, "depth scale")):
+        points = _points(depth, 300)
+        points[:, 2] *= scale
+        found = reference_registration(points, _misregistered(depth, (0, 0)))
+        assert found is not None and found.shift_px is None and why in found.note
+    # an offset beyond the search
+    found = reference_registration(_points(depth, 300), _misregistered(depth, (12, 0)))
+    assert found is not None and found.shift_px is None and "beyond 8 px" in found.note
 
 
 def test_too_few_points_give_no_estimate() -> None:

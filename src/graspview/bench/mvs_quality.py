@@ -25,6 +25,7 @@ from __future__ import annotations
 import statistics
 import time
 import warnings
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -193,10 +194,25 @@ def depth_errors(recon: Any, view: int, depth_ref_m: Any) -> Any:
 
 
 #: Largest registration offset (input pixels, each axis) searched between a reference depth and
-#: its image, and the fewest sparse points the search needs.
+#: its image; the fewest sparse points the search needs; offsets within ``REGISTRATION_TIE`` of the
+#: best score count as tied; above ``REGISTRATION_MAX_DIFF`` at the best offset the points and the
+#: reference disagree in scale, not in registration.
 REGISTRATION_SEARCH_PX = 8
 REGISTRATION_MIN_POINTS = 50
 REGISTRATION_TIE = 0.05
+REGISTRATION_MAX_DIFF = 0.02
+
+
+@dataclass(frozen=True)
+class RegistrationCheck:
+    """A reference depth checked against sparse image depths: ``shift_px`` (du, dv), the offset
+    at which they agree best (``None`` when none can be given, ``note`` says why), ``points`` that
+    decided it and their median relative difference there."""
+
+    shift_px: tuple[int, int] | None
+    points: int
+    median_rel_diff: float
+    note: str = ""
 
 
 def shifted_reference(depth_ref_m: Any, shift_px: tuple[int, int]) -> Any:
@@ -212,28 +228,11 @@ def shifted_reference(depth_ref_m: Any, shift_px: tuple[int, int]) -> Any:
     return out
 
 
-def reference_registration(
-    observed: Any, depth_ref_m: Any, search_px: int = REGISTRATION_SEARCH_PX
-) -> tuple[tuple[int, int], int] | None:
-    """The integer offset ``(du, dv)`` (input pixels) at which a reference depth best agrees
-    with sparse depths measured from the images, and how many points decided it (``None`` below
-    ``REGISTRATION_MIN_POINTS``).
-
-    ``observed`` (N, 3): u, v and camera z of the pose refinement's feature points in this view
-    (:attr:`~graspview.perception.pose_refinement.PoseRefinement.observed_depths`): their
-    pixels are exactly where the image shows them, and the dense stereo being measured plays no
-    part. A sensor's depth registered to the colour camera can sit a few pixels off it (a
-    registration or timing error); on a surface slanted across the image that reads as a depth
-    error of the slant times the offset, of either sign, which no RGB method can remove. The
-    offset minimises the median relative difference, each point against the median of the
-    reference's valid pixels in the 3x3 window at its shifted position; of the offsets within
-    ``REGISTRATION_TIE`` of the best, the smallest is taken (a few hundred points pin an offset
-    along a direction only where surfaces slant along it: the rest is no evidence of a shift).
-    """
-    ref = np.asarray(depth_ref_m, dtype=np.float64)
-    obs = np.asarray(observed, dtype=np.float64).reshape(-1, 3)
-    if len(obs) < REGISTRATION_MIN_POINTS:
-        return None
+def _registration_scores(
+    obs: Any, ref: Any, search_px: int
+) -> dict[tuple[int, int], tuple[float, int]]:
+    """Median relative difference of the points against the reference, and how many points had
+    reference depth, at every offset searched."""
     H, W = ref.shape
     u0, v0 = np.rint(obs[:, 0]).astype(np.int64), np.rint(obs[:, 1]).astype(np.int64)
     scores: dict[tuple[int, int], tuple[float, int]] = {}
@@ -248,16 +247,50 @@ def reference_registration(
                 warnings.simplefilter("ignore", RuntimeWarning)  # an all-empty window: NaN
                 z_ref = np.nanmedian(window, axis=0)
             ok = np.isfinite(z_ref)
-            if ok.sum() < REGISTRATION_MIN_POINTS:
-                continue
-            score = float(np.median(np.abs(obs[ok, 2] / z_ref[ok] - 1.0)))
-            scores[(du, dv)] = (score, int(ok.sum()))
+            if ok.sum() >= REGISTRATION_MIN_POINTS:
+                score = float(np.median(np.abs(obs[ok, 2] / z_ref[ok] - 1.0)))
+                scores[(du, dv)] = (score, int(ok.sum()))
+    return scores
+
+
+def reference_registration(
+    observed: Any, depth_ref_m: Any, search_px: int = REGISTRATION_SEARCH_PX
+) -> RegistrationCheck | None:
+    """The integer offset ``(du, dv)`` (input pixels) at which a reference depth best agrees
+    with sparse depths measured from the images (``None`` below ``REGISTRATION_MIN_POINTS``).
+
+    ``observed`` (N, 3): u, v and camera z of the pose refinement's feature points in this view
+    (:attr:`~graspview.perception.pose_refinement.PoseRefinement.observed_depths`): their
+    pixels are exactly where the image shows them, and the dense stereo being measured plays no
+    part. A sensor's depth registered to the colour camera can sit a few pixels off it (a
+    registration or timing error); on a surface slanted across the image that reads as a depth
+    error of the slant times the offset, of either sign, which no RGB method can remove. The
+    offset minimises the median relative difference, each point against the median of the
+    reference's valid pixels in the 3x3 window at its shifted position; of the offsets within
+    ``REGISTRATION_TIE`` of the best, the smallest is taken (a few hundred points pin an offset
+    along a direction only where surfaces slant along it: the rest is no evidence of a shift).
+    No offset is given when the best lies on the search's border or the points still differ
+    from the reference by more than ``REGISTRATION_MAX_DIFF`` there: then the two differ in
+    depth scale (the sparse points share the stereo's scale), which no offset explains.
+    """
+    ref = np.asarray(depth_ref_m, dtype=np.float64)
+    obs = np.asarray(observed, dtype=np.float64).reshape(-1, 3)
+    if len(obs) < REGISTRATION_MIN_POINTS:
+        return None
+    scores = _registration_scores(obs, ref, search_px)
     if not scores:
         return None
     best = min(score for score, _ in scores.values())
     tied = [k for k, (score, _) in scores.items() if score <= (1.0 + REGISTRATION_TIE) * best]
     shift = min(tied, key=lambda k: (k[0] ** 2 + k[1] ** 2, k))
-    return shift, scores[shift][1]
+    score, points = scores[shift]
+    if best > REGISTRATION_MAX_DIFF:
+        note = (f"the image points differ from the reference by {100 * best:.1f} % at every "
+                f"offset: a depth scale difference, not a registration")  # fmt: skip
+        return RegistrationCheck(None, points, score, note)
+    if max(abs(shift[0]), abs(shift[1])) >= search_px:
+        return RegistrationCheck(None, points, score, f"best offset beyond {search_px} px")
+    return RegistrationCheck(shift, points, score)
 
 
 def _view_picture(image: Any, depth_ref: Any, recon: Any, view: int) -> Any:
@@ -414,15 +447,20 @@ def _registration_entry(refinement: Any, s: int, ref: Any, recon: Any) -> dict[s
     observed = None if refinement is None else refinement.observed_depths
     if observed is None or not len(observed):
         return entry
-    found = reference_registration(observed[observed[:, 0] == s, 1:], ref)
-    if found is None:
+    check = reference_registration(observed[observed[:, 0] == s, 1:], ref)
+    if check is None:
         return entry
-    shift, points = found
-    err = depth_errors(recon, s, shifted_reference(ref, shift))
+    entry.update(
+        registration_points=check.points,
+        registration_median_rel_diff=check.median_rel_diff,
+        registration_note=check.note,
+    )
+    if check.shift_px is None:
+        return entry
+    err = depth_errors(recon, s, shifted_reference(ref, check.shift_px))
     if err.size:
         entry.update(
-            reference_shift_px=list(shift),
-            registration_points=points,
+            reference_shift_px=list(check.shift_px),
             median_rel_error_at_shift=float(np.median(np.abs(err))),
             signed_median_rel_error_at_shift=float(np.median(err)),
         )
