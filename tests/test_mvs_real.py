@@ -49,7 +49,8 @@ def test_real_views_depth_error_and_completeness(shelf) -> None:
         err = depth_errors(recon, s, folder.depth[i])
         assert err.size > 10000
         assert np.median(np.abs(err)) < 0.014  # issue 16: <= 1.5 %; measured 1.05-1.20 %
-        for name, least in (("kleenex_tissue_box", 0.5), ("creativity_chenille_stems", 0.6)):
+        # issue 16: box >= 50 %, stems >= 60 %; measured box 75-86 %, stems 71-98 %
+        for name, least in (("kleenex_tissue_box", 0.65), ("creativity_chenille_stems", 0.6)):
             mask = folder.masks[name][i]
             if mask is not None and mask.any():
                 grid = recon.mask_to_grid(mask)
