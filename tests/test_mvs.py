@@ -469,3 +469,13 @@ def test_exact_poses_are_kept_by_refinement() -> None:
     assert result.refinement is not None and not result.refinement.applied
     assert "explain the matches" in result.refinement.reason
     np.testing.assert_array_equal(result.reconstruction.T_cam_model[1], inv_pose(SIDE))
+
+
+def test_views_matched_in_threads_give_the_same_geometry(plane_result) -> None:
+    result, _, hints = plane_result
+    images, hints, _ = _pair(SIDE)
+    one = MVSGeometry(_config(match_threads=1), cache_size=0).stereo(images, hints)
+    np.testing.assert_array_equal(one.reconstruction.depth, result.reconstruction.depth)
+    np.testing.assert_array_equal(one.reconstruction.confidence, result.reconstruction.confidence)
+    with pytest.raises(ValueError, match="match_threads"):
+        MVSConfig(match_threads=0)

@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import enum
 import hashlib
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -132,7 +133,9 @@ class MVSConfig:
     consistency_px / consistency_rel: agreement between pairs and the forward-backward check's
     tolerances (reprojection in pixels, depth relative); min_confirmations: pairs or neighbour
     views that must agree with a depth. min_confident_fraction: share of a view's pixels that
-    must be confident for status ``ok``. refinement: the pose correction
+    must be confident for status ``ok``. match_threads: views matched at once (StereoSGBM, which
+    takes most of the time, runs one thread per call and releases the GIL; the output does not
+    depend on it). refinement: the pose correction
     (``PoseRefinementConfig(enabled=False)`` trusts the given poses).
 
     The matching, fill and fusion settings were chosen on the ten real shelf views of
@@ -174,6 +177,7 @@ class MVSConfig:
     speckle_max_px: int = 40
     speckle_max_diff_rel: float = 0.02
     min_confident_fraction: float = 0.02
+    match_threads: int = 2
     refinement: PoseRefinementConfig = field(default_factory=PoseRefinementConfig)
 
     def __post_init__(self) -> None:
@@ -206,6 +210,8 @@ class MVSConfig:
             raise ValueError("need 0 < static_zncc <= 1 and min_confirmations >= 1")
         if self.max_fill_px < 0:
             raise ValueError(f"max_fill_px must be >= 0, got {self.max_fill_px}")
+        if self.match_threads < 1:
+            raise ValueError(f"match_threads must be >= 1, got {self.match_threads}")
 
 
 @dataclass(frozen=True)
@@ -453,6 +459,7 @@ class MVSGeometry:
         # by a digest of exactly those inputs) instead of matched again.
         self.cache_size = int(cache_size)
         self._cache: OrderedDict[bytes, NDArray[np.float32]] = OrderedDict()
+        self._cache_lock = threading.Lock()  # views are matched in threads (match_threads)
         self._refiner = PoseRefiner(self.config.refinement)
 
     def reconstruct(
@@ -553,7 +560,7 @@ class MVSGeometry:
         K_in, T_given, depth_range = self._check_inputs(images, hints)
         frames = self._frames(images)
         cameras = self._cameras(images, frames, K_in, T_given, depth_range)
-        views = [self._match_view(r, frames, cameras, depth_range) for r in range(len(images))]
+        views = self._match_views(frames, cameras, depth_range)
         depth, support = self._fuse_views(views, frames.grid_hw)
         depth, confidence = self._confirm(depth, support, views, cameras)
         reports = self._reports(views, confidence)
@@ -609,6 +616,22 @@ class MVSGeometry:
             K = np.stack([scale_intrinsics(K_in[s], input_hw, grid_hw) for s in range(S)])
         K_match = np.stack([scale_intrinsics(K_in[s], input_hw, frames.match_hw) for s in range(S)])
         return _Cameras(K, K_match, T_base_cam, inv_pose(T_base_cam), parallax, overlap, refinement)
+
+    def _match_views(
+        self, frames: _Frames, cameras: _Cameras, depth_range: tuple[float, float]
+    ) -> list[_ViewMatch]:
+        """Every view's pair depths, ``match_threads`` views at a time (each view's work is
+        independent of the others', so the order does not change the result)."""
+        S = len(frames.grey)
+        threads = min(self.config.match_threads, S)
+        if threads <= 1:
+            return [self._match_view(r, frames, cameras, depth_range) for r in range(S)]
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            return list(
+                pool.map(lambda r: self._match_view(r, frames, cameras, depth_range), range(S))
+            )
 
     def _match_view(
         self, r: int, frames: _Frames, cameras: _Cameras, depth_range: tuple[float, float]
@@ -686,7 +709,10 @@ class MVSGeometry:
             grey_match[r], grey_match[n], K_match[r], K_match[n], T_n_r,
             extra=(view_range, frames.grid_hw),
         )  # fmt: skip
-        z = self._cache.get(key)
+        with self._cache_lock:
+            z = self._cache.get(key)
+            if z is not None:
+                self._cache.move_to_end(key)
         if z is None:
             z = pair_depth(
                 grey_match[r], grey_match[n], pair, frames.grid_uv,
@@ -696,11 +722,10 @@ class MVSGeometry:
                 refine_window=cfg.refine_window,
                 normalised=cfg.normalise_sigma > 0,
             )  # fmt: skip
-            self._cache[key] = z
-            while len(self._cache) > self.cache_size:
-                self._cache.popitem(last=False)
-        else:
-            self._cache.move_to_end(key)
+            with self._cache_lock:
+                self._cache[key] = z
+                while len(self._cache) > self.cache_size:
+                    self._cache.popitem(last=False)
         return z
 
     def _fuse_views(
