@@ -61,14 +61,13 @@ def test_an_offset_no_slant_reveals_is_not_claimed() -> None:
 
 
 def test_a_scale_difference_is_not_called_a_registration() -> None:
-    # Points 4 % (8 %) deeper than the reference everywhere: the search runs to its border trying
-    # to explain that by the slant (or cannot bring it under 2 %), and gives no offset.
+    # Points 4 % deeper than the reference everywhere: no offset brings them within the 1 % of a
+    # sensor's noise, so none is given.
     depth = _plane(0.0012, 0.0006)
-    for scale, why in ((1.04, "beyond 8 px"), (1.08, "depth scale")):
-        points = _points(depth, 300)
-        points[:, 2] *= scale
-        found = reference_registration(points, _misregistered(depth, (0, 0)))
-        assert found is not None and found.shift_px is None and why in found.note
+    points = _points(depth, 300)
+    points[:, 2] *= 1.04
+    found = reference_registration(points, _misregistered(depth, (0, 0)))
+    assert found is not None and found.shift_px is None and "depth scale" in found.note
     # an offset beyond the search
     found = reference_registration(_points(depth, 300), _misregistered(depth, (12, 0)))
     assert found is not None and found.shift_px is None and "beyond 8 px" in found.note

@@ -196,11 +196,12 @@ def depth_errors(recon: Any, view: int, depth_ref_m: Any) -> Any:
 #: Largest registration offset (input pixels, each axis) searched between a reference depth and
 #: its image; the fewest sparse points the search needs; offsets within ``REGISTRATION_TIE`` of the
 #: best score count as tied; above ``REGISTRATION_MAX_DIFF`` at the best offset the points and the
-#: reference disagree in scale, not in registration.
+#: reference disagree by more than a sensor's noise (apc16-shelf-dev: views agree to 0.5-0.7 %),
+#: in depth scale, not in registration.
 REGISTRATION_SEARCH_PX = 8
 REGISTRATION_MIN_POINTS = 50
 REGISTRATION_TIE = 0.05
-REGISTRATION_MAX_DIFF = 0.02
+REGISTRATION_MAX_DIFF = 0.01
 
 
 @dataclass(frozen=True)
