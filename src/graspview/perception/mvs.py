@@ -44,6 +44,8 @@ Bad inputs never come back as confident geometry: :meth:`MVSGeometry.stereo` rep
 view (:class:`MVSStatus`: ``no_baseline``, ``no_overlap``, ``low_texture``, ``no_confident_depth``)
 and :meth:`MVSGeometry.reconstruct` raises :class:`StereoFailedError` (a
 :class:`~graspview.perception.base.ReconstructionFailedError`) when no view has usable depth.
+Cameras that cannot be used (missing or mis-shaped hints, a pose that is not rigid, intrinsics of
+another image size: a principal point far from the image centre) raise :class:`MVSInputError`.
 
 Why StereoSGBM on rectified pairs rather than this module's earlier plane sweep: on the real views
 a plane sweep with numba semi-global aggregation over three neighbours took 3-5 s per view on the
