@@ -58,8 +58,9 @@ def test_real_views_depth_error_and_completeness(shelf) -> None:
 
 
 def test_real_views_reference_registration_is_checked_against_image_points(shelf) -> None:
-    # The sensor's depth of these three views sits within 2 px of their images: the check finds
-    # no offset worth the name, and moving the reference by it changes the error by < 0.1 pp.
+    # The sensor's depth of these three views sits within 3 px of their images (2 px with the
+    # poses before the hand-eye model; frame 9 3 px since): moving the reference by it changes
+    # the error by < 0.1 pp (frame 9: 0.17 pp since).
     from graspview.bench.mvs_quality import (
         depth_errors,
         reference_registration,
@@ -72,11 +73,11 @@ def test_real_views_reference_registration_is_checked_against_image_points(shelf
         found = reference_registration(observed[observed[:, 0] == s, 1:], folder.depth[i])
         assert found is not None and found.points >= 100 and found.shift_px is not None
         du, dv = found.shift_px
-        assert abs(du) <= 2 and abs(dv) <= 2, (i, du, dv)
+        assert abs(du) <= 3 and abs(dv) <= 2, (i, du, dv)
         raw = np.median(np.abs(depth_errors(result.reconstruction, s, folder.depth[i])))
         moved = shifted_reference(folder.depth[i], (du, dv))
         at_shift = np.median(np.abs(depth_errors(result.reconstruction, s, moved)))
-        assert abs(at_shift - raw) < 0.001
+        assert abs(at_shift - raw) < 0.0025
 
 
 @pytest.mark.slow
@@ -92,8 +93,14 @@ def test_all_ten_views_figures_and_the_misregistered_reference() -> None:
     assert len(rows) == 10 and all(r["status"] == "ok" for r in rows.values())
     assert payload["summary"]["worst_median_rel_error"] < 0.016
     for view, row in rows.items():
+        # Measured 2026-12-22 with the hand-eye model: the five right views -3 to -5 px (000004:
+        # no offset within 1 %), the others 0 to -4 px (before it 0 to -3 px): the offset the
+        # check finds moves with the sparse points' depth scale (-0.45 % now, +0.07 % before).
+        if row["reference_shift_px"] is None:
+            assert view == "04", row
+            continue
         du, _ = row["reference_shift_px"]
-        assert (du <= -3) if view in ("03", "04", "05", "13", "14") else (abs(du) <= 3), row
+        assert (du <= -3) if view in ("03", "04", "05", "13", "14") else (abs(du) <= 4), row
         assert row["median_rel_error_at_shift"] < 0.0125, row
     completeness = payload["summary"]["min_completeness"]
     assert completeness["kleenex_tissue_box"] >= 0.5
@@ -124,3 +131,67 @@ def test_real_views_without_pose_refinement_barely_match() -> None:
     )
     on = MVSGeometry().stereo(images, hints)
     assert off.views[0].confident_fraction < 0.5 * on.views[0].confident_fraction
+
+
+def _sparse_depth_bias(folder, idx, config) -> float:
+    """Median signed relative difference of the pose refinement's sparse image depths (all pairs
+    of the views ``idx`` matched) from the sensor's depth at the same pixels (3x3 median)."""
+    import itertools
+    import warnings
+
+    from graspview.perception.mvs import MVSConfig
+    from graspview.perception.pose_refinement import PoseRefiner
+
+    K = np.tile(folder.K, (len(idx), 1, 1))
+    refinement = PoseRefiner(config).refine(
+        [folder.images[i] for i in idx], K, folder.T_base_cam[idx],
+        list(itertools.combinations(range(len(idx)), 2)), MVSConfig().depth_range_m,
+    )  # fmt: skip
+    assert refinement.applied, refinement.reason
+    ratios = []
+    for s, i in enumerate(idx):
+        obs = refinement.observed_depths[refinement.observed_depths[:, 0] == s]
+        ref = folder.depth[i]
+        u = np.rint(obs[:, 1]).astype(int)
+        v = np.rint(obs[:, 2]).astype(int)
+        H, W = ref.shape
+        window = np.stack([ref[np.clip(v + a, 0, H - 1), np.clip(u + b, 0, W - 1)]
+                           for a in (-1, 0, 1) for b in (-1, 0, 1)]).astype(np.float64)  # fmt: skip
+        window[window <= 0] = np.nan
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # an all-empty window: NaN
+            z_ref = np.nanmedian(window, axis=0)
+        ok = np.isfinite(z_ref)
+        ratios.append(obs[ok, 3] / z_ref[ok] - 1.0)
+    return float(np.median(np.concatenate(ratios)))
+
+
+# Fixed before measuring: the two halves of the folder in capture order and the three views of the
+# figures above (not chosen by their result). Measured (2026-12-22) with the hand-eye model: -0.26,
+# +0.52, -0.25 % (all ten views +0.14 %); each view corrected on its own with a free focal length
+# (the model before): +1.65, +0.89, +0.38 % (+0.11 %). The margin is the sensor's own agreement.
+FEW_VIEW_SUBSETS = ((0, 1, 2, 3, 4), (5, 6, 7, 8, 9), (0, 5, 1))
+
+
+@pytest.mark.parametrize("idx", FEW_VIEW_SUBSETS)
+def test_few_views_keep_the_metric_depth_scale(idx) -> None:
+    # Issue 16's held-out failure: with few views the refinement's free corrections traded
+    # against depth scale. The sparse image depths (the stereo's scale) against the sensor's.
+    from graspview.capture.posed_folder import load_posed_folder
+    from graspview.perception.pose_refinement import PoseRefinementConfig
+
+    folder = load_posed_folder(DATA, load_masks=False)
+    bias = _sparse_depth_bias(folder, list(idx), PoseRefinementConfig())
+    assert abs(bias) < 0.01, bias
+
+
+def test_two_views_linked_to_nothing_else_keep_their_scale() -> None:
+    # Views 0 and 5 (6 cm apart) share tracks, view 4 shares none with them: a two-view problem
+    # whose depth scale the images barely fix. Found in the subset sweep (the worst 3-view subset
+    # before): each view corrected on its own it came out +78 % deep; under the hand-eye model,
+    # with view 4 its own group, +3.1 %.
+    from graspview.capture.posed_folder import load_posed_folder
+    from graspview.perception.pose_refinement import PoseRefinementConfig
+
+    folder = load_posed_folder(DATA, load_masks=False)
+    assert abs(_sparse_depth_bias(folder, [0, 4, 5], PoseRefinementConfig())) < 0.05

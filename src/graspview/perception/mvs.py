@@ -10,9 +10,10 @@ sensor noise differ between views. So, for a set of views:
 1. pairs of views that share their field of view (overlap) and whose baseline moves pixels by at
    least a few pixels over the depth range (a parallax test in pixels, so "no baseline" means "no
    measurable parallax", whatever the units) are matched with SIFT, and the camera poses (and the
-   focal length) are corrected by a bundle adjustment with the robot's poses as the prior and its
-   metric scale kept (:mod:`graspview.perception.pose_refinement`; poses that already explain the
-   matches, as in simulation, are kept exactly). The matched points also bound each view's depth
+   focal length, optionally) are corrected by a bundle adjustment with a hand-eye error model of
+   the robot's poses as the prior and its metric scale kept
+   (:mod:`graspview.perception.pose_refinement`; poses that already explain the matches, as in
+   simulation, are kept exactly). The matched points also bound each view's depth
    range;
 2. each view takes up to ``max_neighbours`` of those views, the smallest parallax first and none
    beyond ``max_parallax_ratio`` times it (wider baselines see around occluders and distort the

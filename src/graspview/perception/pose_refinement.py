@@ -17,15 +17,25 @@ stereo came out nearly empty. This module fixes the poses, keeping the robot's m
    (median reprojection error <= ``accept_px``) they are kept exactly: simulated poses are exact
    and nothing should move them.
 4. Otherwise a bundle adjustment (:func:`graspview.geometry.bundle.bundle_adjust`) moves every
-   camera but the first, and the focal length, with the robot poses as a prior; then the
-   relative translations are scaled so that the kinematic fit of
+   camera but one per group of views the tracks connect, under a hand-eye error model of the
+   robot poses (:func:`_hand_eye_prior`: one shared camera-frame correction, loose, plus a small
+   one per view); then the relative translations are scaled so that the kinematic fit of
    :func:`graspview.geometry.motion_scale.fit_scale` gives exactly lambda = 1: the metric scale
-   stays the robot's, as in the paper's online alignment.
+   stays the robot's, as in the paper's online alignment. The focal length is refined too, held
+   to the calibration's accuracy (``sigma_focal``, 1 %).
 
-Known limit (measured on the shelf views against the sensor): how deep the scene is couples to a
-rotation about the axis across each baseline, which the images pin down only from second-order
-effects. With all ten views the adjusted depth scale agrees with the sensor to 0.3 %; with 2-5
-of them it came out 3-10 % off. ``weak_mode_tol`` trades one for the other.
+Why this prior (measured on the shelf views against the sensor, the sparse points' depth at the
+features): how deep the scene is couples to a rotation about the axis across each baseline, which
+the images pin down only from second-order effects (which unmodelled lens distortion biases), and
+a free focal length trades against it. Corrected per view with loose priors (2 deg, 1 cm, focal
+length 3 %), 3-5 view subsets of the ten views came out a median 2.3-4.6 % off in depth scale
+(against the sensor moved by its registration offset; every subset of 3, 4 and 5 views); the
+refined focal length ranged -2.7 to +6.1 % between subsets of one camera. The corrections of all
+ten views are one 4.2 deg hand-eye rotation to within 0.3 deg per view: held to that model, with
+each group of connected views anchored and the focal length held to 1 %, the subsets come out a
+median
+0.7-2.4 % off (before 2.3-4.6 %) and at most 5-16 % (before 36-79 %; the worst are two views 6 cm
+apart that no track links to the rest), all ten views -0.45 % (before +0.07 %).
 
 The result says what it did (:class:`PoseRefinement`); corrections larger than
 ``max_rotation_deg`` / ``max_centre_m`` mean wrong matches or wrong poses and are refused (the
@@ -65,8 +75,15 @@ class PoseRefinementConfig:
     is at most this are kept as they are; sigma_centre_m / sigma_rotation_deg: the robot prior of
     the adjustment; robust_px: Cauchy scale; max_rotation_deg / max_centre_m: largest correction
     accepted; min_tracks: fewer tracks and nothing is refined; sigma_focal: prior on the relative
-    change of the focal length, refined jointly (``None`` keeps the given intrinsics);
-    max_focal_change: largest change accepted. weak_mode_tol / feature_noise_px: > 0 holds the
+    change of the focal length, refined jointly (``None`` keeps the given intrinsics); 1 %, a
+    calibrated camera's focal length accuracy: at 3 % it traded against the depth scale with few
+    views (see the module docstring), and fixed it cost the ten shelf views (refined +1.5 %)
+    0.1 pp of median error and the tissue box 3 pp of completeness;
+    max_focal_change: largest change accepted. hand_eye_prior: the corrections follow the hand-eye
+    error model of :func:`_hand_eye_prior` (``sigma_hand_eye_*``: the shared correction,
+    ``sigma_view_*``: each view's own, per axis; ``sigma_centre_m`` / ``sigma_rotation_deg``
+    then unused); off: each view corrected on its own with those two as the prior.
+    weak_mode_tol / feature_noise_px: > 0 holds the
     combinations of corrections the images determine worse than this (mrad / mm / 0.1 % of focal
     length) at the robot's values (see :func:`_weak_mode_prior`); off by default: on the ten
     shelf views it moved the depth scale from +0.3 % to -2 to -3 % against the sensor, on 2-5
@@ -90,10 +107,15 @@ class PoseRefinementConfig:
     max_rotation_deg: float = 6.0
     max_centre_m: float = 0.03
     min_tracks: int = 30
-    sigma_focal: float | None = 0.03
+    sigma_focal: float | None = 0.01
     weak_mode_tol: float = 0.0
     feature_noise_px: float = 0.5
     max_focal_change: float = 0.08
+    hand_eye_prior: bool = True
+    sigma_hand_eye_rotation_deg: float = 5.0
+    sigma_hand_eye_centre_m: float = 0.02
+    sigma_view_rotation_deg: float = 0.3
+    sigma_view_centre_m: float = 0.002
 
     def __post_init__(self) -> None:
         if self.max_features < 50 or not 0.0 < self.ratio < 1.0:
@@ -407,32 +429,39 @@ class PoseRefiner:
     def _bundle_adjust(
         self, K: FloatArray, T_in: FloatArray, X: FloatArray, tracks: _Tracks
     ) -> BundleResult:
-        """Every camera but the first, and the focal length, adjusted with the robot poses as a
-        prior (and, with ``weak_mode_tol``, the weakly determined corrections held)."""
+        """Every camera but each group's anchor (and with ``sigma_focal`` the focal length)
+        adjusted with the robot poses as a prior: the hand-eye model's, or each view's own (and,
+        with ``weak_mode_tol``, the weakly determined corrections held)."""
         from graspview.geometry.bundle import bundle_adjust
 
         cfg = self.config
         v_arr, p_arr, uv_arr = tracks.v, tracks.p, tracks.uv
-        result = bundle_adjust(
-            K, T_in, X, v_arr, p_arr, uv_arr,
-            sigma_centre_m=cfg.sigma_centre_m,
-            sigma_rotation_rad=np.radians(cfg.sigma_rotation_deg),
-            robust_px=cfg.robust_px,
-            sigma_focal=cfg.sigma_focal,
-        )  # fmt: skip
+        groups = (
+            _view_groups(len(T_in), tracks) if cfg.hand_eye_prior else np.zeros(len(T_in), np.int64)
+        )
+        anchors = sorted(set(groups.tolist()))
+        if cfg.hand_eye_prior:
+            n_intr = 0 if cfg.sigma_focal is None else 1
+            base_prior: FloatArray | None = _hand_eye_prior(T_in, groups, n_intr, cfg)
+            # The hand-eye prior holds the poses; the diagonal one (1 m, 1 rad) is only a floor.
+            sig_c, sig_r = 1.0, 1.0
+        else:
+            base_prior, sig_c, sig_r = None, cfg.sigma_centre_m, np.radians(cfg.sigma_rotation_deg)
+
+        def adjust(extra: FloatArray | None) -> BundleResult:
+            return bundle_adjust(
+                K, T_in, X, v_arr, p_arr, uv_arr,
+                fixed=anchors, sigma_centre_m=sig_c, sigma_rotation_rad=sig_r,
+                robust_px=cfg.robust_px, sigma_focal=cfg.sigma_focal, extra_prior=extra,
+            )  # fmt: skip
+
+        result = adjust(base_prior)
         if cfg.weak_mode_tol > 0 and result.image_information is not None:
             # What the images barely determine, the robot's poses decide: a second adjustment
             # holds those combinations of the corrections at zero (see _weak_mode_prior).
             prior = _weak_mode_prior(result.image_information, cfg)
             if prior is not None:
-                result = bundle_adjust(
-                    K, T_in, X, v_arr, p_arr, uv_arr,
-                    sigma_centre_m=cfg.sigma_centre_m,
-                    sigma_rotation_rad=np.radians(cfg.sigma_rotation_deg),
-                    robust_px=cfg.robust_px,
-                    sigma_focal=cfg.sigma_focal,
-                    extra_prior=prior,
-                )  # fmt: skip
+                result = adjust(prior if base_prior is None else prior + base_prior)
         return result
 
     def _refusal(
@@ -561,6 +590,95 @@ def _weak_mode_prior(information: FloatArray, cfg: PoseRefinementConfig) -> Floa
         return None
     strong = (weak @ weak.T) / (0.1 * cfg.weak_mode_tol) ** 2
     return strong * np.outer(D, D)
+
+
+def _view_groups(S: int, tracks: _Tracks) -> NDArray[np.int64]:
+    """Per view, the first view of its group: the views that tracks connect (a view without
+    tracks is a group of its own). Each group's first view is its anchor: nothing in the images
+    ties one group to another, so each stays where the robot put it."""
+    parent = list(range(S))
+
+    def root(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    first_view: dict[int, int] = {}
+    for v, p in zip(tracks.v.tolist(), tracks.p.tolist()):
+        if p in first_view:
+            ra, rb = root(first_view[p]), root(v)
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
+        else:
+            first_view[p] = v
+    return np.array([root(v) for v in range(S)], np.int64)
+
+
+def _corrections(T_in: FloatArray, T_out: FloatArray, free: NDArray[np.bool_]) -> FloatArray:
+    """The bundle adjustment's stacked corrections of the ``free`` cameras: rotation vector of
+    ``R_out R_in^T`` (base -> camera rotations) and centre shift."""
+    from scipy.spatial.transform import Rotation
+
+    R_in = np.swapaxes(T_in[free, :3, :3], 1, 2)
+    R_out = np.swapaxes(T_out[free, :3, :3], 1, 2)
+    rot = Rotation.from_matrix(R_out @ np.swapaxes(R_in, 1, 2)).as_rotvec()
+    return np.concatenate([rot, T_out[free, :3, 3] - T_in[free, :3, 3]], axis=1).ravel()
+
+
+def _hand_eye_poses(T_in: FloatArray, group_anchor: NDArray[np.int64], p: FloatArray) -> FloatArray:
+    """The poses with one camera-frame correction ``p`` (rotation vector, translation) applied to
+    every view, ``T_i @ dX``, each group then moved rigidly so that its anchor
+    (``group_anchor[i]``) stays put."""
+    from scipy.spatial.transform import Rotation
+
+    dX = np.eye(4)
+    dX[:3, :3] = Rotation.from_rotvec(p[:3]).as_matrix()
+    dX[:3, 3] = p[3:]
+    T = T_in @ dX
+    return T_in[group_anchor] @ inv_pose(T[group_anchor]) @ T
+
+
+def _hand_eye_prior(
+    T_in: FloatArray, groups: NDArray[np.int64], n_intr: int, cfg: PoseRefinementConfig
+) -> FloatArray:
+    """Information matrix on the stacked corrections (every view but its group's anchor, see
+    :func:`_view_groups`, then ``n_intr`` intrinsics left free) of the hand-eye error model.
+
+    A robot camera's pose is kinematics times a hand-eye calibration. An error of the calibration
+    is one rigid correction shared by every view, and relative to an anchored view it moves the
+    others by an amount that grows with their rotation from it; what is left per view (joint
+    readings, timing) is small. On the ten shelf views the free adjustment's corrections (up to
+    3.6 deg, growing with the yaw from view 0) were explained by one 4.2 deg hand-eye rotation to
+    0.25-0.7 deg and 1-5 mm per view. So the corrections are a priori ``J d + e``: ``d`` (6) the
+    shared correction (``sigma_hand_eye_*``, loose), ``e`` per view (``sigma_view_*``, tight),
+    ``J`` the linearised effect of ``d`` (finite differences); the prior is the inverse of
+    ``J S_d J^T + S_e``. ``sigma_view_*`` (0.3 deg, 2 mm per axis) are those residuals' RMS, not a
+    tuned value. A per-view correction beyond that costs what it should: with few views and
+    short baselines, a rotation about the axis across a baseline reads as a change of every depth,
+    and the images alone set it 3-79 % off on 3-5 view subsets.
+    """
+    free = groups != np.arange(len(T_in))
+    F = int(free.sum())
+    base = _corrections(T_in, T_in, free)
+    J = np.zeros((6 * F, 6))
+    h = 1e-6
+    for k in range(6):
+        step = np.zeros(6)
+        step[k] = h
+        J[:, k] = (_corrections(T_in, _hand_eye_poses(T_in, groups, step), free) - base) / h
+    S_d = np.diag(
+        [np.radians(cfg.sigma_hand_eye_rotation_deg) ** 2] * 3
+        + [cfg.sigma_hand_eye_centre_m**2] * 3
+    )
+    S_e = np.diag(
+        np.tile(
+            [np.radians(cfg.sigma_view_rotation_deg) ** 2] * 3 + [cfg.sigma_view_centre_m**2] * 3, F
+        )
+    )
+    info = np.zeros((6 * F + n_intr, 6 * F + n_intr))
+    info[: 6 * F, : 6 * F] = np.linalg.inv(J @ S_d @ J.T + S_e)
+    return 0.5 * (info + info.T)
 
 
 def _observed_depths(
