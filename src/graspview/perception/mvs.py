@@ -10,9 +10,10 @@ sensor noise differ between views. So, for a set of views:
 1. pairs of views that share their field of view (overlap) and whose baseline moves pixels by at
    least a few pixels over the depth range (a parallax test in pixels, so "no baseline" means "no
    measurable parallax", whatever the units) are matched with SIFT, and the camera poses (and the
-   focal length) are corrected by a bundle adjustment with the robot's poses as the prior and its
-   metric scale kept (:mod:`graspview.perception.pose_refinement`; poses that already explain the
-   matches, as in simulation, are kept exactly). The matched points also bound each view's depth
+   focal length, optionally) are corrected by a bundle adjustment with a hand-eye error model of
+   the robot's poses as the prior and its metric scale kept
+   (:mod:`graspview.perception.pose_refinement`; poses that already explain the matches, as in
+   simulation, are kept exactly). The matched points also bound each view's depth
    range;
 2. each view takes up to ``max_neighbours`` of those views, the smallest parallax first and none
    beyond ``max_parallax_ratio`` times it (wider baselines see around occluders and distort the
@@ -44,6 +45,8 @@ Bad inputs never come back as confident geometry: :meth:`MVSGeometry.stereo` rep
 view (:class:`MVSStatus`: ``no_baseline``, ``no_overlap``, ``low_texture``, ``no_confident_depth``)
 and :meth:`MVSGeometry.reconstruct` raises :class:`StereoFailedError` (a
 :class:`~graspview.perception.base.ReconstructionFailedError`) when no view has usable depth.
+Cameras that cannot be used (missing or mis-shaped hints, a pose that is not rigid, intrinsics of
+another image size: a principal point far from the image centre) raise :class:`MVSInputError`.
 
 Why StereoSGBM on rectified pairs rather than this module's earlier plane sweep: on the real views
 a plane sweep with numba semi-global aggregation over three neighbours took 3-5 s per view on the
@@ -57,6 +60,7 @@ from __future__ import annotations
 
 import enum
 import hashlib
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -66,6 +70,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from graspview.errors import GraspViewError
 from graspview.geometry.camera import check_intrinsics, scale_intrinsics
 from graspview.geometry.se3 import check_pose, inv_pose
 from graspview.perception.base import (
@@ -131,7 +136,9 @@ class MVSConfig:
     consistency_px / consistency_rel: agreement between pairs and the forward-backward check's
     tolerances (reprojection in pixels, depth relative); min_confirmations: pairs or neighbour
     views that must agree with a depth. min_confident_fraction: share of a view's pixels that
-    must be confident for status ``ok``. refinement: the pose correction
+    must be confident for status ``ok``. match_threads: views matched at once (StereoSGBM, which
+    takes most of the time, runs one thread per call and releases the GIL; the output does not
+    depend on it). refinement: the pose correction
     (``PoseRefinementConfig(enabled=False)`` trusts the given poses).
 
     The matching, fill and fusion settings were chosen on the ten real shelf views of
@@ -173,6 +180,7 @@ class MVSConfig:
     speckle_max_px: int = 40
     speckle_max_diff_rel: float = 0.02
     min_confident_fraction: float = 0.02
+    match_threads: int = 2
     refinement: PoseRefinementConfig = field(default_factory=PoseRefinementConfig)
 
     def __post_init__(self) -> None:
@@ -205,6 +213,8 @@ class MVSConfig:
             raise ValueError("need 0 < static_zncc <= 1 and min_confirmations >= 1")
         if self.max_fill_px < 0:
             raise ValueError(f"max_fill_px must be >= 0, got {self.max_fill_px}")
+        if self.match_threads < 1:
+            raise ValueError(f"match_threads must be >= 1, got {self.match_threads}")
 
 
 @dataclass(frozen=True)
@@ -244,6 +254,16 @@ class MVSResult:
             f"view {i}: {v.status.value}" + (f" ({v.detail})" if v.detail else "")
             for i, v in enumerate(self.views)
         )
+
+
+class MVSInputError(GraspViewError, ValueError):
+    """The cameras given to posed stereo cannot be used: missing or of the wrong shape, a pose
+    that is not rigid, intrinsics that do not fit the images (the message names which)."""
+
+
+#: A principal point farther than this share of the image size from its centre means intrinsics
+#: of another image size (2x or 0.5x puts it at a corner or a quarter; real cameras: a few %).
+MAX_PRINCIPAL_OFFSET = 0.2
 
 
 class StereoFailedError(ReconstructionFailedError):
@@ -442,6 +462,7 @@ class MVSGeometry:
         # by a digest of exactly those inputs) instead of matched again.
         self.cache_size = int(cache_size)
         self._cache: OrderedDict[bytes, NDArray[np.float32]] = OrderedDict()
+        self._cache_lock = threading.Lock()  # views are matched in threads (match_threads)
         self._refiner = PoseRefiner(self.config.refinement)
 
     def reconstruct(
@@ -467,7 +488,7 @@ class MVSGeometry:
             if image.shape[:2] != hw:
                 raise InvalidImageError(f"images[{i}] is {image.shape[:2]}, images[0] is {hw}")
         if hints is None or hints.K is None or hints.T_base_cam is None:
-            raise ValueError(
+            raise MVSInputError(
                 "the 'mvs' geometry backend needs the camera of every image: "
                 "ReconstructionHints with K (S, 3, 3) and T_base_cam (S, 4, 4)"
             )
@@ -475,17 +496,23 @@ class MVSGeometry:
         K = np.asarray(hints.K, dtype=np.float64)
         T = np.asarray(hints.T_base_cam, dtype=np.float64)
         if K.shape != (S, 3, 3) or T.shape != (S, 4, 4):
-            raise ValueError(
+            raise MVSInputError(
                 f"hints must cover all {S} images: got K {K.shape}, T_base_cam {T.shape}"
             )
-        for i in range(S):
-            check_intrinsics(K[i], f"hints.K[{i}]")
-        check_pose(T, "hints.T_base_cam", batch=True)
+        try:
+            for i in range(S):
+                check_intrinsics(K[i], f"hints.K[{i}]")
+            check_pose(T, "hints.T_base_cam", batch=True)
+        except ValueError as exc:
+            raise MVSInputError(str(exc)) from exc
+        _check_principal_points(K, hw)
         depth_range = self.config.depth_range_m
         if hints.depth_range_m is not None:
             near, far = (float(x) for x in hints.depth_range_m)
             if not (np.isfinite(near) and np.isfinite(far) and 0.0 < near < far):
-                raise ValueError(f"hints.depth_range_m must be 0 < near < far, got {(near, far)}")
+                raise MVSInputError(
+                    f"hints.depth_range_m must be 0 < near < far, got {(near, far)}"
+                )
             depth_range = (near, far)
         return K, T, depth_range
 
@@ -536,7 +563,7 @@ class MVSGeometry:
         K_in, T_given, depth_range = self._check_inputs(images, hints)
         frames = self._frames(images)
         cameras = self._cameras(images, frames, K_in, T_given, depth_range)
-        views = [self._match_view(r, frames, cameras, depth_range) for r in range(len(images))]
+        views = self._match_views(frames, cameras, depth_range)
         depth, support = self._fuse_views(views, frames.grid_hw)
         depth, confidence = self._confirm(depth, support, views, cameras)
         reports = self._reports(views, confidence)
@@ -592,6 +619,22 @@ class MVSGeometry:
             K = np.stack([scale_intrinsics(K_in[s], input_hw, grid_hw) for s in range(S)])
         K_match = np.stack([scale_intrinsics(K_in[s], input_hw, frames.match_hw) for s in range(S)])
         return _Cameras(K, K_match, T_base_cam, inv_pose(T_base_cam), parallax, overlap, refinement)
+
+    def _match_views(
+        self, frames: _Frames, cameras: _Cameras, depth_range: tuple[float, float]
+    ) -> list[_ViewMatch]:
+        """Every view's pair depths, ``match_threads`` views at a time (each view's work is
+        independent of the others', so the order does not change the result)."""
+        S = len(frames.grey)
+        threads = min(self.config.match_threads, S)
+        if threads <= 1:
+            return [self._match_view(r, frames, cameras, depth_range) for r in range(S)]
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            return list(
+                pool.map(lambda r: self._match_view(r, frames, cameras, depth_range), range(S))
+            )
 
     def _match_view(
         self, r: int, frames: _Frames, cameras: _Cameras, depth_range: tuple[float, float]
@@ -669,7 +712,10 @@ class MVSGeometry:
             grey_match[r], grey_match[n], K_match[r], K_match[n], T_n_r,
             extra=(view_range, frames.grid_hw),
         )  # fmt: skip
-        z = self._cache.get(key)
+        with self._cache_lock:
+            z = self._cache.get(key)
+            if z is not None:
+                self._cache.move_to_end(key)
         if z is None:
             z = pair_depth(
                 grey_match[r], grey_match[n], pair, frames.grid_uv,
@@ -679,11 +725,10 @@ class MVSGeometry:
                 refine_window=cfg.refine_window,
                 normalised=cfg.normalise_sigma > 0,
             )  # fmt: skip
-            self._cache[key] = z
-            while len(self._cache) > self.cache_size:
-                self._cache.popitem(last=False)
-        else:
-            self._cache.move_to_end(key)
+            with self._cache_lock:
+                self._cache[key] = z
+                while len(self._cache) > self.cache_size:
+                    self._cache.popitem(last=False)
         return z
 
     def _fuse_views(
@@ -827,6 +872,20 @@ class MVSGeometry:
             )
         closest = usable[0][0]
         return [n for p, n in usable if p <= cfg.max_parallax_ratio * closest], None
+
+
+def _check_principal_points(K: NDArray[np.float64], hw: tuple[int, ...]) -> None:
+    """:class:`MVSInputError` when a principal point lies far from the image centre: intrinsics
+    of another image size (calibrated at another resolution, or the image resized)."""
+    H, W = int(hw[0]), int(hw[1])
+    for i, Ki in enumerate(K):
+        off_x = abs(Ki[0, 2] - 0.5 * (W - 1)) / W
+        off_y = abs(Ki[1, 2] - 0.5 * (H - 1)) / H
+        if max(off_x, off_y) > MAX_PRINCIPAL_OFFSET:
+            raise MVSInputError(
+                f"hints.K[{i}] puts the principal point at ({Ki[0, 2]:.1f}, {Ki[1, 2]:.1f}) px, "
+                f"far from the centre of the {W}x{H} images: intrinsics of another image size?"
+            )
 
 
 def _mismatched(
