@@ -59,6 +59,26 @@ def test_point_prompt_recovers_a_disk() -> None:
     assert _iou(mask.mask, disk) > 0.9
 
 
+def test_certain_pixels_are_hard_constraints_of_the_cut() -> None:
+    from graspview.perception.grabcut import CertainPixels
+
+    img, disk = _disk_image()
+    box = Prompts(boxes=np.array([[75.0, 45.0, 186.0, 156.0]]))
+    none = np.zeros_like(disk)
+    notch = disk.copy()
+    notch[:, :160] = False  # the disk's right edge: known (e.g. from other views) not the object
+    mask = GrabCutSegmenter().segment(img, box, certain=CertainPixels(none, notch)).mask
+    assert not (mask & notch).any()
+    assert _iou(mask, disk & ~notch) > 0.9
+    # Certain foreground the colour alone would drop (a teal patch inside the box) is kept.
+    patch = np.zeros_like(disk)
+    patch[100:110, 170:180] = True  # teal, touching the disk's right edge
+    mask = GrabCutSegmenter().segment(img, box, certain=CertainPixels(patch, none)).mask
+    assert mask[patch].all()
+    with pytest.raises(ValueError, match=r"certain pixels"):
+        GrabCutSegmenter().segment(img, box, certain=CertainPixels(none[:10], none))
+
+
 def test_depth_edges_separate_same_coloured_objects() -> None:
     """Two touching yellow blocks, one 5 cm higher: colour alone joins them, depth splits them."""
     img = _textured_background(200, 300, seed=1)

@@ -717,6 +717,13 @@ def bench_segment_quality(
     depth_scale: Annotated[float, typer.Option(help="Stored depth units per metre.")] = 1000.0,
     out: Annotated[Path | None, typer.Option(help="Write results.json here.")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    posed: Annotated[
+        bool,
+        typer.Option(
+            help="With --data: also the posed inputs (mvs depth from the folder's poses, the "
+            "cross-view vote); costs one mvs reconstruction of the folder."
+        ),
+    ] = True,
 ) -> None:
     """IoU / precision / recall of the CPU segmenters from a box and from a point prompt, on real
     posed views (--data) or on sim scenes."""
@@ -725,7 +732,7 @@ def bench_segment_quality(
     raise typer.Exit(
         segment_quality_command(
             data, reference=reference, labels=tuple(label or ()), scenes=scenes,
-            depth_scale=depth_scale, json_out=json_out, out=out,
+            depth_scale=depth_scale, json_out=json_out, out=out, posed=posed,
         )
     )  # fmt: skip
 

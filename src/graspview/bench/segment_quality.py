@@ -16,6 +16,14 @@ or label images (``labels/<id>*.png`` with ``--label NAME=VALUE``). Each referen
 with itself grown and shrunk by 2 px (``ref_iou_2px``): the floor below which IoU differences are
 annotation noise.
 
+Posed inputs (real folders with poses, ``--posed``): the views of one object are also segmented
+together. ``rgb+mvs``: each view is cut with the depth that the ``mvs`` backend reconstructs from
+the folder's images and poses alone (no sensor; the confident pixels, as the pipeline passes them);
+``posed-rgb``: those cuts, then each view cut again under the vote of the other views' masks
+(:mod:`graspview.perception.view_consistency`); ``posed-rgbd``: the same vote with the sensor's
+depth. Every view's prompt is made from its own reference mask, as for the single views. The
+``mvs`` reconstruction's time is reported once, beside the table, not in the per-view time.
+
 Simulation protocol: seeded scenes (target ``TARGETS[i % 8]``, no occlusion, 0.5 m, seed ``i``)
 captured by the simulated wrist camera at 640x480; the reference is the simulator's segmentation
 of the target (an oracle mask, exact); RGB-D uses the true depth.
@@ -242,6 +250,130 @@ def folder_cases(
     return cases, notes
 
 
+@dataclass(frozen=True, eq=False)
+class PosedViews:
+    """A posed folder's geometry for the posed inputs: view ids in order, images, intrinsics and
+    poses, the sensor depth per view (None where absent) and the ``mvs`` depth per view (metres at
+    input resolution, 0 where not confident), with the reconstruction's wall time."""
+
+    ids: tuple[str, ...]
+    images: tuple[NDArray[np.uint8], ...]
+    K: NDArray[np.float64]
+    T_base_cam: NDArray[np.float64]
+    sensor_depth: tuple[NDArray[np.float32] | None, ...]
+    mvs_depth: tuple[NDArray[np.float32], ...]
+    mvs_wall_s: float
+
+
+def posed_views(root: Path | str, depth_scale: float = 1000.0) -> PosedViews:
+    """Load a posed folder and reconstruct it with ``mvs`` (the ``mvs-quality`` bench's run)."""
+    from graspview.bench.mvs_quality import _reconstruct_folder
+    from graspview.capture.posed_folder import load_posed_folder, require_baseline
+    from graspview.capture.result import CaptureGraspConfig
+    from graspview.perception.base import confident_pixels
+
+    folder = load_posed_folder(root, depth_scale=depth_scale, min_views=2)
+    require_baseline(folder)
+    _, result, wall = _reconstruct_folder(folder, None)
+    recon = result.reconstruction
+    min_conf = CaptureGraspConfig().min_relative_confidence
+    mvs_depth = []
+    for s in range(len(folder.views)):
+        grid = recon.depth[s].astype(np.float32)
+        grid[~confident_pixels(recon.confidence[s], min_conf)] = 0.0
+        mvs_depth.append(np.asarray(recon.sample_to_input(grid, fill=0.0), dtype=np.float32))
+    return PosedViews(
+        ids=tuple(v.id for v in folder.views),
+        images=folder.images,
+        K=folder.K,
+        T_base_cam=folder.T_base_cam,
+        sensor_depth=folder.depth,
+        mvs_depth=tuple(mvs_depth),
+        mvs_wall_s=wall,
+    )
+
+
+def _posed_first_cuts(
+    seg: Any, posed: PosedViews, refs: dict[str, Any], prompts: list[Any], depths: Sequence[Any]
+) -> tuple[list[Any], list[str], list[float]]:
+    """Each view's own cut (None and the reason where refused) and its time."""
+    from graspview.errors import GraspViewError
+
+    masks: list[Any] = []
+    status: list[str] = []
+    walls: list[float] = []
+    for s, view in enumerate(posed.ids):
+        t0 = time.perf_counter()
+        mask, note = None, "no reference mask"
+        if view in refs:
+            try:
+                mask, note = seg.segment(posed.images[s], prompts[s], depth=depths[s]).mask, "ok"
+            except GraspViewError as exc:
+                note = f"refused: {exc}"
+        masks.append(mask)
+        status.append(note)
+        walls.append(time.perf_counter() - t0)
+    return masks, status, walls
+
+
+def measure_posed(cases: Sequence[Case], posed: PosedViews) -> list[dict[str, Any]]:
+    """Rows of the posed inputs (see the module docstring) for ``grabcut``, box and point."""
+    from graspview.perception.base import Prompts
+    from graspview.perception.grabcut import GrabCutSegmenter
+    from graspview.perception.view_consistency import refine_views
+
+    seg = GrabCutSegmenter()
+    inputs: list[tuple[str, Sequence[Any], bool]] = [
+        ("rgb+mvs", posed.mvs_depth, False),
+        ("posed-rgb", posed.mvs_depth, True),
+    ]
+    if all(d is not None for d in posed.sensor_depth):
+        inputs.append(("posed-rgbd", posed.sensor_depth, True))
+    rows: list[dict[str, Any]] = []
+    for obj in sorted({c.obj for c in cases}):
+        refs = {c.view: c.reference for c in cases if c.obj == obj}
+        for prompt_name in ("box", "point"):
+            prompts: list[Any] = []
+            for view in posed.ids:
+                ref = refs.get(view)
+                if ref is None:
+                    prompts.append(None)
+                elif prompt_name == "box":
+                    prompts.append(Prompts(boxes=box_prompt(ref)[None]))
+                else:
+                    prompts.append(
+                        Prompts(points=point_prompt(ref)[None], point_labels=np.ones(1, np.int64))
+                    )
+            for input_name, depths, vote in inputs:
+                masks, status, walls = _posed_first_cuts(seg, posed, refs, prompts, depths)
+                if vote:
+                    t0 = time.perf_counter()
+                    masks = refine_views(
+                        seg, posed.images, prompts, depths, masks, posed.K, posed.T_base_cam
+                    )
+                    share = (time.perf_counter() - t0) / len(posed.ids)
+                    walls = [w + share for w in walls]
+                for s, view in enumerate(posed.ids):
+                    if view not in refs:
+                        continue
+                    row: dict[str, Any] = {
+                        "view": view,
+                        "object": obj,
+                        "segmenter": "grabcut",
+                        "input": input_name,
+                        "prompt": prompt_name,
+                        "ref_iou_2px": reference_noise(refs[view]),
+                        "status": status[s],
+                        "wall_s": walls[s],
+                    }
+                    if masks[s] is None:
+                        row.update(iou=0.0, precision=0.0, recall=0.0)
+                    else:
+                        row.update(scores(masks[s], refs[view]))
+                    rows.append(row)
+    return rows
+
+
 def sim_cases(scenes: int) -> list[Case]:
     """The simulation protocol's cases (see the module docstring)."""
     import os
@@ -272,13 +404,13 @@ def sim_cases(scenes: int) -> list[Case]:
 
 def _table(summary: Sequence[dict[str, Any]]) -> list[str]:
     header = (
-        f"{'segmenter':<22}{'input':<6}{'prompt':<7}{'object':<28}{'views':>6}{'IoU mean':>10}"
+        f"{'segmenter':<22}{'input':<11}{'prompt':<7}{'object':<28}{'views':>6}{'IoU mean':>10}"
         f"{'min':>6}{'prec':>6}{'recall':>7}{'refused':>8}{'s/view':>8}{'ref±2px':>9}"
     )
     lines = [header]
     for s in sorted(summary, key=lambda r: (r["object"], r["prompt"], r["input"], r["segmenter"])):
         lines.append(
-            f"{s['segmenter']:<22}{s['input']:<6}{s['prompt']:<7}{s['object'][:27]:<28}"
+            f"{s['segmenter']:<22}{s['input']:<11}{s['prompt']:<7}{s['object'][:27]:<28}"
             f"{s['views']:>6}{s['mean_iou']:>10.3f}{s['min_iou']:>6.2f}{s['mean_precision']:>6.2f}"
             f"{s['mean_recall']:>7.2f}{s['refused']:>8}{s['median_wall_s']:>8.2f}"
             f"{s['mean_ref_iou_2px']:>9.2f}"
@@ -295,8 +427,10 @@ def segment_quality_command(
     depth_scale: float = 1000.0,
     json_out: bool = False,
     out: Path | None = None,
+    posed: bool = True,
 ) -> int:
-    """``graspview bench segment-quality``: 0 when it ran, 2 for bad input."""
+    """``graspview bench segment-quality``: 0 when it ran, 2 for bad input. ``posed``: with
+    ``data``, also the posed inputs (an ``mvs`` reconstruction of the folder first)."""
     import json
     import os
     import sys
@@ -324,6 +458,20 @@ def segment_quality_command(
         print(f"error: {exc}", file=sys.stderr)
         return 2
     rows = measure(cases)
+    if data is not None and posed:
+        from graspview.errors import GraspViewError
+
+        try:
+            views = posed_views(data, depth_scale)
+        except GraspViewError as exc:  # a folder without two posed views, a failed reconstruction
+            notes.append(f"posed inputs skipped: {exc}")
+        else:
+            rows += measure_posed(cases, views)
+            notes.append(
+                f"posed inputs: mvs reconstruction of the {len(views.ids)} views took "
+                f"{views.mvs_wall_s:.1f} s ({views.mvs_wall_s / len(views.ids):.1f} s per view), "
+                "not counted in s/view"
+            )
     summary = summarise(rows)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     payload = {

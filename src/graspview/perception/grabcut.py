@@ -55,7 +55,17 @@ from graspview.perception.base import (
     check_image,
 )
 
-__all__ = ["GrabCutConfig", "GrabCutSegmenter", "create"]
+__all__ = ["CertainPixels", "GrabCutConfig", "GrabCutSegmenter", "create"]
+
+
+@dataclass(frozen=True, eq=False)
+class CertainPixels:
+    """Pixels known, from outside the image, to be the object (``fg``) or not (``bg``): boolean
+    (H, W) masks at image resolution, hard constraints of the cut (e.g. the vote of other posed
+    views, :mod:`graspview.perception.view_consistency`). Where both are set, ``bg`` wins."""
+
+    fg: NDArray[np.bool_]
+    bg: NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
@@ -116,18 +126,25 @@ class GrabCutSegmenter:
         prompts: Prompts,
         *,
         depth: NDArray[np.floating[Any]] | None = None,
+        certain: CertainPixels | None = None,
     ) -> Mask:
-        """Target mask at image resolution; ``depth`` (H, W) metres (0 = none) refines it."""
+        """Target mask at image resolution; ``depth`` (H, W) metres (0 = none) refines it;
+        ``certain`` pixels are hard constraints of the cut."""
         cfg = self.config
         img = check_image(image)
         H, W = img.shape[:2]
         depth, points, labels = _check_prompts(prompts, depth, (H, W))
+        if certain is not None and (certain.fg.shape != (H, W) or certain.bg.shape != (H, W)):
+            raise ValueError(
+                f"certain pixels of shape {certain.fg.shape} / {certain.bg.shape} do not match "
+                f"the image {(H, W)}"
+            )
         box = self._box(prompts, points, labels, H, W)
         from_box = len(np.asarray(prompts.boxes).reshape(-1, 4)) > 0
         if from_box:
             _refuse_large_box(box, (H, W), cfg.max_box_fraction)
         window = _crop_window(img, box, cfg.context_fraction)
-        seeds = self._seeds(window, points, labels, depth, from_box)
+        seeds = self._seeds(window, points, labels, depth, from_box, certain)
         gc, bgd_model, fgd_model = self._cut(window.crop, seeds.gc)
         fg = self._foreground(gc, window, seeds, from_box, (H, W))
         area = int(fg.sum())
@@ -151,6 +168,7 @@ class GrabCutSegmenter:
         labels: NDArray[np.int64],
         depth: NDArray[np.float64] | None,
         from_box: bool,
+        certain: CertainPixels | None = None,
     ) -> _Seeds:
         """GrabCut's initial labels of the crop: the box probably foreground, the margin
         background, the prompt points' disks definite, depth edges probably background."""
@@ -184,9 +202,16 @@ class GrabCutSegmenter:
                 _seed_from_depth(gc, crop_depth, inbox, fg_seeds, cfg)
         gc[fg_seeds] = cv2.GC_FGD
         gc[bg_seeds] = cv2.GC_BGD
+        certain_fg = np.zeros((h, w), bool)
+        if certain is not None:
+            # Only inside the box: outside it is background by the box's definition already.
+            certain_fg = np.asarray(certain.fg[cy0:cy1, cx0:cx1], bool) & inbox
+            gc[certain_fg] = cv2.GC_FGD
+            gc[np.asarray(certain.bg[cy0:cy1, cx0:cx1], bool)] = cv2.GC_BGD
+            certain_fg &= gc == cv2.GC_FGD
         if w < 2 or h < 2 or not np.any((gc == cv2.GC_PR_FGD) | (gc == cv2.GC_FGD)):
             raise EmptyMaskError("the prompt box is too small to segment")
-        return _Seeds(gc, fg_seeds, edges)
+        return _Seeds(gc, fg_seeds, edges, certain_fg)
 
     def _cut(
         self, crop: NDArray[np.uint8], gc: NDArray[np.uint8]
@@ -254,7 +279,8 @@ class GrabCutSegmenter:
         fg = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
         if seeds.edges is not None:
             fg &= ~seeds.edges
-        fg = _keep_prompted_component(fg, seeds.fg_seeds, window.box_crop)
+        keep = seeds.fg_seeds if seeds.certain_fg is None else seeds.fg_seeds | seeds.certain_fg
+        fg = _keep_prompted_component(fg, keep, window.box_crop)
         if from_box and cfg.tight_box and cfg.tight_rounds > 0 and fg.any():
             fg = _tighten(window.crop, fg, window.box_crop, seeds.edges, cfg)
         if not from_box and fg.any():
@@ -268,6 +294,10 @@ class GrabCutSegmenter:
         if cfg.fill_holes and fg.any():
             # Enclosed holes (a label, a highlight, a depth edge inside the object) are the object.
             fg = ndimage.binary_fill_holes(fg)
+        if seeds.certain_fg is not None and fg.any():
+            # Certain background stays background after the tight-box growth and the hole fill.
+            fg &= gc != cv2.GC_BGD
+            fg = _keep_prompted_component(fg, keep, window.box_crop)
         return fg
 
     def _box(
@@ -321,6 +351,7 @@ class _Seeds:
     gc: NDArray[np.uint8]
     fg_seeds: NDArray[np.bool_]
     edges: NDArray[np.bool_] | None
+    certain_fg: NDArray[np.bool_] | None = None
 
 
 def _check_prompts(

@@ -1,0 +1,155 @@
+"""The cross-view vote on one object's masks (:mod:`graspview.perception.view_consistency`):
+synthetic posed views of a plane with a square on it, and the real shelf views."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graspview.geometry.se3 import make_pose
+from graspview.perception.view_consistency import (
+    ViewConsistencyConfig,
+    cross_view_support,
+    refine_views,
+)
+
+H, W = 120, 160
+K = np.array([[100.0, 0.0, 80.0], [0.0, 100.0, 60.0], [0.0, 0.0, 1.0]])
+# Three cameras side by side, looking down +z at a plane 1 m away (depth 1 m everywhere).
+POSES = np.stack([make_pose(t=[x, 0.0, 0.0]) for x in (0.0, 0.1, -0.1)])
+SQUARE = (-0.15, -0.1, 0.15, 0.1)  # x0, y0, x1, y1 on the plane, metres in the base frame
+
+
+def _square_mask(view: int) -> np.ndarray:
+    """The square's pixels in a view (its corners projected through K at z = 1 m)."""
+    x0, y0, x1, y1 = SQUARE
+    cx = POSES[view][0, 3]
+    u0, u1 = K[0, 0] * (x0 - cx) + K[0, 2], K[0, 0] * (x1 - cx) + K[0, 2]
+    v0, v1 = K[1, 1] * y0 + K[1, 2], K[1, 1] * y1 + K[1, 2]
+    cols, rows = np.meshgrid(np.arange(W), np.arange(H))
+    return (cols >= u0) & (cols < u1) & (rows >= v0) & (rows < v1)
+
+
+def _depths() -> list[np.ndarray]:
+    return [np.ones((H, W)) for _ in POSES]
+
+
+def test_a_blob_only_one_view_holds_is_voted_background() -> None:
+    masks = [_square_mask(s) for s in range(3)]
+    blob = np.zeros((H, W), bool)
+    blob[10:25, 10:30] = True  # on the plane, beside the square: no other view's mask holds it
+    masks[0] = masks[0] | blob
+    region = np.ones((H, W), bool)
+    support = cross_view_support(0, region, _depths(), masks, K, POSES)
+    fg, bg = support.constraints()
+    assert bg[15, 20] and not fg[15, 20]
+    # The square is rows 50-69, columns 65-94 in view 0 and 10 px to the side in the others.
+    core = np.zeros((H, W), bool)
+    core[54:66, 70:90] = True
+    assert fg[core].all() and not bg[core].any()
+    # Near the square's boundary the projections lie within band_px of the other masks' edges
+    # and do not vote either way.
+    edge_col = int(np.nonzero(_square_mask(0)[60])[0].min())
+    assert not fg[60, edge_col] and not bg[60, edge_col]
+
+
+def test_views_that_do_not_see_a_point_do_not_vote() -> None:
+    masks = [_square_mask(s) for s in range(3)]
+    depths = _depths()
+    # View 1 sees a nearer surface (0.5 m) over its whole left half: the plane is hidden there.
+    depths[1][:, :80] = 0.5
+    support = cross_view_support(0, np.ones((H, W), bool), depths, masks, K, POSES)
+    # Pixel (60, 80) of view 0 lands at column 70 of view 1 (hidden) and column 90 of view 2.
+    assert support.seen[60, 80] == 1
+    # One voter is fewer than min_views (2): not judged.
+    fg, bg = support.constraints()
+    assert not fg[60, 80] and not bg[60, 80]
+    fg1, _ = support.constraints(ViewConsistencyConfig(min_views=1))
+    assert fg1[60, 80]
+
+
+def test_pixels_without_depth_or_outside_the_region_get_no_vote() -> None:
+    masks = [_square_mask(s) for s in range(3)]
+    depths = _depths()
+    depths[0][:, :40] = 0.0
+    region = np.zeros((H, W), bool)
+    region[:, :120] = True
+    support = cross_view_support(0, region, depths, masks, K, POSES)
+    assert support.seen[:, :36].sum() == 0  # no depth (filling reaches fill_px = 3 px only)
+    assert support.seen[:, 120:].sum() == 0  # outside the region
+    none = cross_view_support(0, region, [None, depths[1], depths[2]], masks, K, POSES)
+    assert none.seen.sum() == 0
+
+
+def test_config_is_checked() -> None:
+    with pytest.raises(ValueError, match="drop_share < keep_share"):
+        ViewConsistencyConfig(keep_share=0.3, drop_share=0.5)
+    with pytest.raises(ValueError, match="occlusion_m"):
+        ViewConsistencyConfig(occlusion_m=-1.0)
+
+
+def test_refine_views_cuts_a_blob_off_with_the_vote() -> None:
+    """The second cut obeys the vote: a same-coloured blob the box takes in goes."""
+    pytest.importorskip("cv2")
+    from graspview.perception.base import Prompts
+    from graspview.perception.grabcut import GrabCutSegmenter
+
+    rng = np.random.default_rng(0)
+    images, masks, prompts = [], [], []
+    for s in range(3):
+        img = np.clip(np.array([30, 110, 100]) + rng.normal(0, 8, (H, W, 3)), 0, 255)
+        square = _square_mask(s)
+        img[square] = (230, 200, 40)
+        images.append(img.astype(np.uint8))
+        masks.append(square)
+        rows, cols = np.nonzero(square)
+        box = [cols.min(), rows.min(), cols.max() + 1, 85.0]
+        prompts.append(Prompts(boxes=np.array([box])))
+    # View 0 also shows a yellow stripe right under the square, inside its (too tall) box: its own
+    # cut takes the stripe in, the other views' masks do not hold it.
+    images[0][70:85, 72:88] = (230, 200, 40)
+    seg = GrabCutSegmenter()
+    first = seg.segment(images[0], prompts[0], depth=_depths()[0]).mask
+    assert first[80, 80]
+    masks[0] = first
+    refined = refine_views(seg, images, prompts, _depths(), masks, K, POSES)
+    assert not refined[0][80, 80]
+    assert refined[0][60, 80]
+    assert refined[1] is not None and refined[1][60, 70] and not refined[1][78, 70]
+
+
+SHELF = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "apc16-shelf-dev"
+OUTLINES = Path(__file__).resolve().parents[1] / "data" / "annotations" / "apc16-shelf-dev.json"
+
+
+@pytest.mark.slow
+def test_posed_inputs_on_the_shelf_views() -> None:
+    """Box prompts on the 10 real shelf views: the cross-view vote with the sensor's depth and
+    with the depth mvs reconstructs from the folder's poses (posed RGB)."""
+    if not (SHELF / "poses.json").exists():
+        pytest.skip(f"real data not found at {SHELF}")
+    pytest.importorskip("skimage")
+    from graspview.bench.segment_quality import folder_cases, measure_posed, posed_views
+
+    cases, _ = folder_cases(SHELF, reference=OUTLINES)
+    rows = measure_posed(cases, posed_views(SHELF))
+
+    def mean_iou(obj: str, input_name: str) -> float:
+        values = [
+            r["iou"]
+            for r in rows
+            if r["object"] == obj and r["input"] == input_name and r["prompt"] == "box"
+        ]
+        assert len(values) == 10
+        return float(np.mean(values))
+
+    stems, box = "creativity_chenille_stems", "kleenex_tissue_box"
+    # Measured (see the README): stems 0.62 -> 0.67 (mvs depth, vote), 0.735 (sensor, vote);
+    # tissue box 0.93 (mvs), 0.87 (sensor). The issue's 0.8 on the stems is not reached.
+    assert mean_iou(stems, "posed-rgb") > mean_iou(stems, "rgb+mvs") + 0.03
+    assert mean_iou(stems, "posed-rgb") > 0.64
+    assert mean_iou(stems, "posed-rgbd") > 0.71
+    assert mean_iou(box, "posed-rgb") > 0.88
+    assert mean_iou(box, "posed-rgbd") > 0.84
