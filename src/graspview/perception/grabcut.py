@@ -202,7 +202,7 @@ class GrabCutSegmenter:
                 _seed_from_depth(gc, crop_depth, inbox, fg_seeds, cfg)
         gc[fg_seeds] = cv2.GC_FGD
         gc[bg_seeds] = cv2.GC_BGD
-        certain_fg = np.zeros((h, w), bool)
+        certain_fg = None
         if certain is not None:
             # Only inside the box: outside it is background by the box's definition already.
             certain_fg = np.asarray(certain.fg[cy0:cy1, cx0:cx1], bool) & inbox
