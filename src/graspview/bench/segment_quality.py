@@ -418,6 +418,25 @@ def _table(summary: Sequence[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _posed_rows(
+    data: Path, depth_scale: float, cases: Sequence[Case], notes: list[str]
+) -> list[dict[str, Any]]:
+    """The posed inputs' rows, with a note on the reconstruction (or on why they were skipped)."""
+    from graspview.errors import GraspViewError
+
+    try:
+        views = posed_views(data, depth_scale)
+    except GraspViewError as exc:  # a folder without two posed views, a failed reconstruction
+        notes.append(f"posed inputs skipped: {exc}")
+        return []
+    notes.append(
+        f"posed inputs: mvs reconstruction of the {len(views.ids)} views took "
+        f"{views.mvs_wall_s:.1f} s ({views.mvs_wall_s / len(views.ids):.1f} s per view), "
+        "not counted in s/view"
+    )
+    return measure_posed(cases, views)
+
+
 def segment_quality_command(
     data: Path | None,
     *,
@@ -459,19 +478,7 @@ def segment_quality_command(
         return 2
     rows = measure(cases)
     if data is not None and posed:
-        from graspview.errors import GraspViewError
-
-        try:
-            views = posed_views(data, depth_scale)
-        except GraspViewError as exc:  # a folder without two posed views, a failed reconstruction
-            notes.append(f"posed inputs skipped: {exc}")
-        else:
-            rows += measure_posed(cases, views)
-            notes.append(
-                f"posed inputs: mvs reconstruction of the {len(views.ids)} views took "
-                f"{views.mvs_wall_s:.1f} s ({views.mvs_wall_s / len(views.ids):.1f} s per view), "
-                "not counted in s/view"
-            )
+        rows += _posed_rows(data, depth_scale, cases, notes)
     summary = summarise(rows)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     payload = {
