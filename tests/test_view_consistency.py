@@ -153,3 +153,36 @@ def test_posed_inputs_on_the_shelf_views() -> None:
     assert mean_iou(stems, "posed-rgbd") > 0.71
     assert mean_iou(box, "posed-rgb") > 0.88
     assert mean_iou(box, "posed-rgbd") > 0.84
+
+
+def test_the_bench_measures_the_posed_inputs_on_synthetic_views() -> None:
+    pytest.importorskip("cv2")
+    from graspview.bench.segment_quality import Case, PosedViews, measure_posed, summarise
+
+    rng = np.random.default_rng(1)
+    images, cases = [], []
+    for s in range(3):
+        img = np.clip(np.array([30, 110, 100]) + rng.normal(0, 8, (H, W, 3)), 0, 255)
+        img[_square_mask(s)] = (230, 200, 40)
+        images.append(img.astype(np.uint8))
+        depth_s = np.ones((H, W), np.float32)
+        cases.append(Case(f"v{s}", "square", images[-1], depth_s, _square_mask(s)))
+    depth = tuple(np.ones((H, W), np.float32) for _ in range(3))
+    posed = PosedViews(
+        ids=("v0", "v1", "v2"),
+        images=tuple(images),
+        K=K,
+        T_base_cam=POSES,
+        sensor_depth=depth,
+        mvs_depth=depth,
+        mvs_wall_s=0.0,
+    )
+    rows = measure_posed(cases, posed)
+    assert {r["input"] for r in rows} == {"rgb+mvs", "posed-rgb", "posed-rgbd"}
+    assert len(rows) == 3 * 2 * 3  # views x prompts x inputs
+    for s in summarise(rows):
+        if s["prompt"] == "box":
+            assert s["mean_iou"] > 0.9, s
+    # Without sensor depth in the folder there is no posed-rgbd row.
+    no_sensor = PosedViews(**{**posed.__dict__, "sensor_depth": (None, None, None)})
+    assert "posed-rgbd" not in {r["input"] for r in measure_posed(cases, no_sensor)}
