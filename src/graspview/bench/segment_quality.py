@@ -344,8 +344,11 @@ def measure_posed(cases: Sequence[Case], posed: PosedViews) -> list[dict[str, An
                     prompts.append(
                         Prompts(points=point_prompt(ref)[None], point_labels=np.ones(1, np.int64))
                     )
+            first_cuts: dict[int, tuple[list[Any], list[str], list[float]]] = {}
             for input_name, depths, vote in inputs:
-                masks, status, walls = _posed_first_cuts(seg, posed, refs, prompts, depths)
+                if id(depths) not in first_cuts:  # rgb+mvs and posed-rgb share the first cuts
+                    first_cuts[id(depths)] = _posed_first_cuts(seg, posed, refs, prompts, depths)
+                masks, status, walls = first_cuts[id(depths)]
                 if vote:
                     t0 = time.perf_counter()
                     masks = refine_views(

@@ -28,6 +28,11 @@ over-segmentation of the crop) that lie entirely inside the box, touch the mask 
 gap are added, a few rounds at most: the top face of a box, the shadowed far end of a pack of
 sticks. Regions that leave the box are background by the box's definition and are never added.
 
+Certain pixels (``segment(..., certain=CertainPixels(fg, bg))``): pixels known from outside the
+image to be the object or not, e.g. by the vote of other posed views
+(:mod:`graspview.perception.view_consistency`), are hard constraints of the cut, and certain
+background stays background through the tight-box growth and the hole filling.
+
 Bad prompts are refused with a typed error, never answered with a silent whole-image mask: no
 prompt, an empty box, a box covering (nearly) the whole image (nothing left to model the
 background from), and a point whose segment runs into the window's edges on three or more sides
