@@ -186,3 +186,159 @@ def test_the_bench_measures_the_posed_inputs_on_synthetic_views() -> None:
     # Without sensor depth in the folder there is no posed-rgbd row.
     no_sensor = PosedViews(**{**posed.__dict__, "sensor_depth": (None, None, None)})
     assert "posed-rgbd" not in {r["input"] for r in measure_posed(cases, no_sensor)}
+
+
+# --- The vote in the grasp path (graspview.capture.scene_cloud, CaptureGraspConfig.view_vote) ---
+
+
+def _plane_reconstruction():
+    """A Reconstruction of the three plane views as ``mvs`` gives one (metric, grid = image)."""
+    from graspview.geometry.se3 import inv_pose, transform_points
+    from graspview.perception.base import Reconstruction
+    from graspview.pointcloud.unproject import point_map
+
+    T_cam_model = np.stack([inv_pose(POSES[s]) @ POSES[0] for s in range(3)])
+    points = [
+        transform_points(inv_pose(T_cam_model[s]), point_map(np.ones((H, W)), K).reshape(-1, 3))
+        for s in range(3)
+    ]
+    return Reconstruction(
+        depth=np.ones((3, H, W), np.float32),
+        confidence=np.ones((3, H, W), np.float32),
+        points_model=np.stack(points).reshape(3, H, W, 3).astype(np.float32),
+        T_cam_model=T_cam_model,
+        K=np.tile(K, (3, 1, 1)),
+        grid_hw=(H, W),
+        input_hw=(H, W),
+        is_metric=True,
+        source="plane (test)",
+    )
+
+
+def _plane_capture():
+    """The three plane views as a capture; view 0 also shows a yellow stripe under the square,
+    inside its (too tall) box prompt, that no other view shows."""
+    from graspview.capture.io import Capture
+
+    rng = np.random.default_rng(0)
+    images = []
+    for s in range(3):
+        img = np.clip(np.array([30, 110, 100]) + rng.normal(0, 8, (H, W, 3)), 0, 255)
+        img[_square_mask(s)] = (230, 200, 40)
+        images.append(img.astype(np.uint8))
+    images[0][70:85, 72:88] = (230, 200, 40)
+    paths = tuple(Path(f"view{s}.png") for s in range(3))
+    return Capture(tuple(images), paths, K, Path("K.json"), T_base_cam=POSES)
+
+
+class _ColourOnly:
+    """grabcut without the certain pixels: a segmenter the vote cannot steer."""
+
+    name = "colour only (test)"
+    accepts_depth = True
+
+    def __init__(self) -> None:
+        from graspview.perception.grabcut import GrabCutSegmenter
+
+        self.inner = GrabCutSegmenter()
+
+    def segment(self, image, prompts, depth=None):
+        return self.inner.segment(image, prompts, depth=depth)
+
+
+@pytest.mark.parametrize("vote", ["off", "others", "all"])
+def test_the_grasp_paths_view_masks_obey_the_vote_when_asked(vote: str) -> None:
+    pytest.importorskip("cv2")
+    from graspview.capture.result import CaptureGraspConfig
+    from graspview.capture.scene_cloud import _view_masks
+    from graspview.perception.base import Prompts
+    from graspview.perception.grabcut import GrabCutSegmenter
+    from graspview.timing import StageTimer
+
+    capture, recon = _plane_capture(), _plane_reconstruction()
+    rows, cols = np.nonzero(_square_mask(0))
+    prompts = Prompts(boxes=np.array([[cols.min(), rows.min(), cols.max() + 1, 85.0]]))
+    seg = GrabCutSegmenter()
+    first = seg.segment(capture.images[0], prompts).mask
+    assert first[80, 80]  # view 0's own cut takes the stripe in
+    timer = StageTimer()
+    cfg = CaptureGraspConfig(view_vote=vote)
+    views = _view_masks(capture, recon, 1.0, first, prompts, seg, cfg, timer, "square")
+    assert [r.view for r in views.records] == [1, 2]
+    assert all(r.segmented and r.prompts is not None for r in views.records)
+    assert views.masks_grid[0] is not None
+    if vote == "off":
+        assert views.reference_mask is None and views.notes == ()
+        assert views.masks_grid[0][80, 80]
+        assert "view_vote" not in timer.as_dict()
+        assert all(r.mask.source == "grabcut" for r in views.records)
+        return
+    assert "view_vote" in timer.as_dict()
+    for r in views.records:
+        assert r.mask.source.endswith("+view vote")
+        assert np.array_equal(views.masks_grid[r.view], r.mask.mask)
+        assert _iou(r.mask.mask, _square_mask(r.view)) > 0.8
+    if vote == "others":  # the reference view keeps its own cut (and votes with it)
+        assert views.reference_mask is None and views.masks_grid[0][80, 80]
+        return
+    # The other two views' masks do not hold the stripe: the second cut drops it, keeps the square.
+    assert views.reference_mask is not None
+    assert not views.reference_mask[80, 80] and views.reference_mask[60, 80]
+    assert not views.masks_grid[0][80, 80] and views.masks_grid[0][60, 80]
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max(1, (a | b).sum()))
+
+
+def test_the_vote_is_skipped_with_a_note_where_it_cannot_run() -> None:
+    pytest.importorskip("cv2")
+    from graspview.capture.result import CaptureGraspConfig
+    from graspview.capture.scene_cloud import _view_masks
+    from graspview.perception.base import Prompts
+    from graspview.perception.view_consistency import ViewConsistencyConfig
+    from graspview.timing import StageTimer
+
+    capture, recon = _plane_capture(), _plane_reconstruction()
+    rows, cols = np.nonzero(_square_mask(0))
+    prompts = Prompts(boxes=np.array([[cols.min(), rows.min(), cols.max() + 1, 85.0]]))
+    seg = _ColourOnly()
+    first = seg.segment(capture.images[0], prompts).mask
+    cfg = CaptureGraspConfig(view_vote="all")
+    views = _view_masks(capture, recon, 1.0, first, prompts, seg, cfg, StageTimer(), "")
+    assert views.reference_mask is None and views.masks_grid[0][80, 80]
+    assert views.notes == ("cross-view vote skipped: the segmenter 'colour only (test)' takes no "
+                           "certain pixels",)  # fmt: skip
+    # Three views with masks are too few voters when each pixel needs three others to judge it.
+    from graspview.perception.grabcut import GrabCutSegmenter
+
+    strict = CaptureGraspConfig(
+        view_vote="all", view_consistency=ViewConsistencyConfig(min_views=3)
+    )
+    views = _view_masks(
+        capture, recon, 1.0, first, prompts, GrabCutSegmenter(), strict, StageTimer(), ""
+    )
+    assert views.reference_mask is None
+    assert views.notes == ("cross-view vote skipped: only 3 views have a mask (need 4)",)
+
+
+def test_the_view_vote_setting_is_checked_and_passed_by_the_cli(monkeypatch) -> None:
+    from typer.testing import CliRunner
+
+    import graspview.commands.grasp as gc
+    from graspview.capture.result import CaptureGraspConfig
+    from graspview.cli import app
+
+    assert CaptureGraspConfig().view_vote == "off"
+    with pytest.raises(ValueError, match="view_vote must be one of"):
+        CaptureGraspConfig(view_vote="yes")
+    seen = {}
+
+    def fake(*args, config=None, **kwargs):
+        seen["config"] = config
+        return 0
+
+    monkeypatch.setattr(gc, "grasp_command", fake)
+    out = CliRunner().invoke(app, ["grasp", "--rgb", "a.png", "--view-vote", "others"])
+    assert out.exit_code == 0, out.output
+    assert seen["config"].view_vote == "others"

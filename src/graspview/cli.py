@@ -180,6 +180,12 @@ class SegmentViews(str, Enum):
     reference = "reference"
 
 
+class ViewVote(str, Enum):
+    off = "off"
+    others = "others"
+    all = "all"
+
+
 class RobotChecks(str, Enum):
     cloud = "cloud"
     truth = "truth"
@@ -352,6 +358,11 @@ SEGMENT_VIEWS_HELP = (
     "noted in grasps.json), and the fusion votes the target over all masks; reference segments "
     "the first image only."
 )
+VIEW_VOTE_HELP = (
+    "RGB-only path with --segment-views all: cut the views' masks again under the vote of the "
+    "other views' masks, carried through the reconstruction's depth (grabcut only): others the "
+    "views cut from transferred prompts, all the first image too, off none."
+)
 
 
 @app.command()
@@ -409,6 +420,7 @@ def grasp(
     segment_views: Annotated[SegmentViews, typer.Option(help=SEGMENT_VIEWS_HELP)] = (
         SegmentViews.all
     ),
+    view_vote: Annotated[ViewVote, typer.Option(help=VIEW_VOTE_HELP)] = ViewVote.off,
 ) -> None:
     """Grasps on your own capture: one RGB-D frame, or posed RGB views."""
     from graspview.capture.result import CaptureGraspConfig
@@ -416,7 +428,10 @@ def grasp(
 
     options = {"grounding": {"model_path": grounder_model}} if grounder_model else None
     config = CaptureGraspConfig(
-        fusion=fusion.value, fusion_refine=refine, segment_views=segment_views.value
+        fusion=fusion.value,
+        fusion_refine=refine,
+        segment_views=segment_views.value,
+        view_vote=view_vote.value,
     )
     code = grasp_command(
         rgb, depth, depth_scale, intrinsics, poses, prompt_box, prompt_point, query, segmenter,

@@ -35,7 +35,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -325,8 +325,11 @@ def grasp_from_capture(
     else:
         mask_in = mask.mask if capture.workspace is None else mask.mask & capture.workspace
         cloud = rgb_cloud(
-            capture, mask_in, built.reconstructor, cfg, timer, built.segmenter, prompts.label
-        )
+            capture, mask_in, built.reconstructor, cfg, timer, built.segmenter, prompts.label,
+            prompts,
+        )  # fmt: skip
+        if cloud.reference_mask is not None:  # the reference view redrawn by the view vote
+            mask = replace(mask, mask=cloud.reference_mask, source=f"{mask.source}+view vote")
     T_base_cam0 = None if capture.T_base_cam is None else capture.T_base_cam[0]
     target = extract_capture_target(
         cloud.points_cam, cloud.target, T_base_cam0, cfg, timer, cloud.source_path

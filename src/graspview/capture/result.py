@@ -19,9 +19,11 @@ from numpy.typing import NDArray
 from graspview.capture.io import CaptureInputError
 from graspview.hardware.gripper import SupportPlane
 from graspview.perception.prompt_transfer import PromptTransferConfig
+from graspview.perception.view_consistency import ViewConsistencyConfig
 
 __all__ = [
     "SEGMENT_VIEWS",
+    "VIEW_VOTES",
     "CaptureGraspConfig",
     "CaptureGraspResult",
     "EmptyTargetError",
@@ -33,6 +35,8 @@ __all__ = [
 
 #: Which views of a posed capture are segmented (``CaptureGraspConfig.segment_views``).
 SEGMENT_VIEWS: tuple[str, ...] = ("all", "reference")
+#: Which views the cross-view vote cuts again (``CaptureGraspConfig.view_vote``).
+VIEW_VOTES: tuple[str, ...] = ("off", "others", "all")
 
 
 class PromptError(CaptureInputError):
@@ -64,7 +68,12 @@ class CaptureGraspConfig:
     there through the geometry (``prompt_transfer``), and the fusion votes the target label over
     all their masks; ``reference`` segments the reference view only (the other views' points join
     the target where the fused surface says so); ``segment_views_depth``: give those views'
-    segmentation the reconstruction's metric depth (where the segmenter takes depth).
+    segmentation the reconstruction's metric depth (where the segmenter takes depth);
+    ``view_vote``: with ``segment_views == "all"``, cut the views again under the vote of the
+    other views' masks on the reconstruction's depth
+    (:func:`graspview.perception.view_consistency.refine_views`, tuned by ``view_consistency``;
+    only for a segmenter that takes certain pixels, ``grabcut``): ``others`` the views segmented
+    from transferred prompts, ``all`` the reference view too, ``off`` none.
     """
 
     plane_distance: float = 0.006
@@ -86,12 +95,16 @@ class CaptureGraspConfig:
     # without); with the simulator's true depth it helps. Posed stereo is the CPU default.
     segment_views_depth: bool = False
     prompt_transfer: PromptTransferConfig = field(default_factory=PromptTransferConfig)
+    view_vote: str = "off"
+    view_consistency: ViewConsistencyConfig = field(default_factory=ViewConsistencyConfig)
 
     def __post_init__(self) -> None:
         if self.segment_views not in SEGMENT_VIEWS:
             raise ValueError(
                 f"segment_views must be one of {SEGMENT_VIEWS}, got {self.segment_views!r}"
             )
+        if self.view_vote not in VIEW_VOTES:
+            raise ValueError(f"view_vote must be one of {VIEW_VOTES}, got {self.view_vote!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,7 +114,7 @@ class ViewSegmentation:
     ``prompt``: where its prompt came from (``user``, a grounder's name, ``transferred``) or
     ``none``; ``mask``: its mask at image resolution (``None``: not segmented, ``note`` says why);
     ``agreement``: the share of the reference target's projections inside the mask (transferred
-    views only).
+    views only); ``prompts``: the prompts it was cut from (not written to grasps.json).
     """
 
     view: int
@@ -112,6 +125,7 @@ class ViewSegmentation:
     visible_points: int | None = None
     agreement: float | None = None
     note: str = ""
+    prompts: Any | None = None  # graspview.perception.base.Prompts
 
     @property
     def segmented(self) -> bool:

@@ -40,7 +40,8 @@ class SceneCloud:
     ``target``: which points are the target's; ``scale`` / ``scale_source`` / ``residual_m``: metres
     per model unit, where it came from and the camera-motion residual (posed views only);
     ``source_path``: the file the extraction's errors name; ``notes``: what the cloud left out;
-    ``views``: the other views' segmentation records (posed views only).
+    ``views``: the other views' segmentation records (posed views only); ``reference_mask``: the
+    reference view's mask as the cross-view vote redrew it (``None``: not voted, the mask given).
     """
 
     points_cam: NDArray[np.float64]
@@ -52,6 +53,7 @@ class SceneCloud:
     residual_m: float | None = None
     notes: tuple[str, ...] = ()
     views: tuple[ViewSegmentation, ...] = ()
+    reference_mask: NDArray[np.bool_] | None = None
 
 
 @dataclass(frozen=True)
@@ -166,6 +168,7 @@ def rgb_cloud(
     timer: StageTimer,
     segmenter: Any = None,
     label: str = "",
+    prompts: Any = None,
 ) -> SceneCloud:
     """Fused cloud of every view in the reference camera frame (metres), target labels, scale,
     notes and the other views' segmentation records.
@@ -175,7 +178,9 @@ def rgb_cloud(
     other views are segmented by ``segmenter`` from prompts carried from the reference mask
     (:func:`segment_other_views`) and the fusion votes the label over every view with a mask;
     otherwise only the reference view is segmented and the other views' points join the target
-    where the fused surface's vote says so. The workspace mask (drawn on the reference image)
+    where the fused surface's vote says so. With ``cfg.view_vote`` the other views (``others``) or
+    all of them (``all``: the reference too, from ``prompts``) are then cut again under the other
+    views' vote (:func:`vote_on_views`). The workspace mask (drawn on the reference image)
     clips the reference view's points only. Too few fused target points: :class:`EmptyTargetError`.
     """
     from graspview.geometry.se3 import inv_pose, transform_points
@@ -183,14 +188,11 @@ def rgb_cloud(
     assert capture.T_base_cam is not None
     recon = _reconstruct(capture, reconstructor, timer)
     scale = _metric_scale(capture, recon, timer)
-    mask_grid = recon.mask_to_grid(mask)
-    assert mask_grid is not None
     workspace_grid = recon.mask_to_grid(capture.workspace)
-    masks_grid, records = _view_masks(
-        capture, recon, scale.scale, mask_grid, segmenter, cfg, timer, label
-    )
+    views = _view_masks(capture, recon, scale.scale, mask, prompts, segmenter, cfg, timer, label)
+    masks_grid, records = views.masks_grid, views.records
     fused = _fuse(capture, recon, scale.scale, masks_grid, workspace_grid, cfg, timer)
-    notes = list(scale.notes)
+    notes = list(scale.notes) + list(views.notes)
     notes += [
         f"view {r.view} ({capture.image_paths[r.view]}) left out: {r.note}"
         for r in fused.views
@@ -216,6 +218,7 @@ def rgb_cloud(
         residual_m=scale.residual_m,
         notes=tuple(notes),
         views=tuple(records),
+        reference_mask=views.reference_mask,
     )
 
 
@@ -286,28 +289,122 @@ def _metric_scale(capture: Capture, recon: Any, timer: StageTimer) -> _Scale:
     return _Scale(scale, source, residual, tuple(notes))
 
 
+@dataclass(frozen=True, eq=False)
+class _ViewMasks:
+    """Each view's target mask on the model grid (``None``: not segmented), the other views'
+    segmentation records, the reference mask as the vote redrew it (``None``: no vote) and
+    notes."""
+
+    masks_grid: list[NDArray[np.bool_] | None]
+    records: list[ViewSegmentation]
+    reference_mask: NDArray[np.bool_] | None
+    notes: tuple[str, ...]
+
+
 def _view_masks(
     capture: Capture,
     recon: Any,
     scale: float,
-    mask_grid: NDArray[np.bool_],
+    mask: NDArray[np.bool_],
+    prompts: Any,
     segmenter: Any,
     cfg: CaptureGraspConfig,
     timer: StageTimer,
     label: str,
-) -> tuple[list[NDArray[np.bool_] | None], list[ViewSegmentation]]:
-    """Each view's target mask on the model grid (``None``: not segmented) and the other views'
-    segmentation records; the other views are segmented only with ``cfg.segment_views == "all"``."""
+) -> _ViewMasks:
+    """The views' masks: the reference ``mask``; the other views segmented only with
+    ``cfg.segment_views == "all"``, then voted on as ``cfg.view_vote`` asks."""
     S = len(capture.images)
+    mask_grid = recon.mask_to_grid(mask)
+    assert mask_grid is not None
     masks_grid: list[NDArray[np.bool_] | None] = [mask_grid] + [None] * (S - 1)
     records: list[ViewSegmentation] = []
+    reference, notes = None, ()
     if cfg.segment_views == "all" and S > 1 and segmenter is not None:
         with timer("view_segmentation"):
             records = segment_other_views(capture, recon, scale, mask_grid, segmenter, cfg, label)
+        if cfg.view_vote != "off":
+            with timer("view_vote"):
+                vote = vote_on_views(capture, recon, scale, mask, prompts, records, segmenter, cfg)
+            reference, records, notes = vote.reference_mask, vote.records, vote.notes
+            if reference is not None:
+                masks_grid[0] = recon.mask_to_grid(reference)
         for r in records:
             if r.mask is not None:
                 masks_grid[r.view] = recon.mask_to_grid(r.mask.mask)
-    return masks_grid, records
+    return _ViewMasks(masks_grid, records, reference, notes)
+
+
+def vote_on_views(
+    capture: Capture,
+    recon: Any,
+    scale: float,
+    mask: NDArray[np.bool_],
+    prompts: Any,
+    records: list[ViewSegmentation],
+    segmenter: Any,
+    cfg: CaptureGraspConfig,
+) -> _ViewMasks:
+    """The other views' masks (``records``) and, with ``cfg.view_vote == "all"``, the reference
+    ``mask`` (from ``prompts``) each cut again under the vote of the other views' masks (the
+    reference mask votes either way), on the reconstruction's metric depth of the
+    confident pixels (:func:`graspview.perception.view_consistency.refine_views`; the second cut
+    gets that depth too only with ``cfg.segment_views_depth``). Skipped, with a note, for a
+    segmenter that takes no certain pixels and where too few views have a mask to vote. The
+    workspace mask clips the redrawn reference mask as it did the first; ``masks_grid`` of the
+    answer is left empty (the caller grids the masks)."""
+    from graspview.perception.base import Mask
+    from graspview.perception.view_consistency import refine_views
+
+    assert capture.T_base_cam is not None
+    S = len(capture.images)
+    masks: list[NDArray[np.bool_] | None] = [mask] + [None] * (S - 1)
+    # The reference view keeps its first cut (it votes) unless it is to be cut again.
+    view_prompts: list[Any] = [prompts if cfg.view_vote == "all" else None] + [None] * (S - 1)
+    for r in records:
+        if r.mask is not None and r.prompts is not None:
+            masks[r.view], view_prompts[r.view] = r.mask.mask, r.prompts
+    voters = sum(m is not None for m in masks)
+    why = ""
+    if not getattr(segmenter, "accepts_certain", False):
+        why = f"the segmenter {getattr(segmenter, 'name', '')!r} takes no certain pixels"
+    elif prompts is None and cfg.view_vote == "all":
+        why = "the reference view's prompts were not given"
+    elif voters < cfg.view_consistency.min_views + 1:
+        why = f"only {voters} views have a mask (need {cfg.view_consistency.min_views + 1})"
+    if why:
+        return _ViewMasks([], records, None, (f"cross-view vote skipped: {why}",))
+    depths = [_view_depth(recon, s, scale, cfg) for s in range(S)]
+    refined = refine_views(
+        segmenter,
+        capture.images,
+        view_prompts,
+        depths,
+        masks,
+        capture.K,
+        capture.T_base_cam,
+        cfg.view_consistency,
+        cut_with_depth=cfg.segment_views_depth,
+    )
+    reference = refined[0] if cfg.view_vote == "all" else None
+    if reference is not None and capture.workspace is not None:
+        reference = reference & capture.workspace
+    voted = []
+    for r in records:
+        new = refined[r.view] if r.mask is not None and r.prompts is not None else None
+        if new is not None and new is not r.mask.mask:
+            r = replace(r, mask=Mask(new, r.mask.score, f"{r.mask.source}+view vote"))
+        voted.append(r)
+    return _ViewMasks([], voted, reference, ())
+
+
+def _view_depth(recon: Any, s: int, scale: float, cfg: CaptureGraspConfig) -> NDArray[np.float64]:
+    """View ``s``'s reconstructed depth in metres at input resolution, 0 where not confident."""
+    from graspview.perception.base import confident_pixels
+
+    grid_depth = recon.depth[s].astype(np.float64) * scale
+    grid_depth[~confident_pixels(recon.confidence[s], cfg.min_relative_confidence)] = 0.0
+    return np.asarray(recon.sample_to_input(grid_depth, fill=0.0), dtype=np.float64)
 
 
 def _fuse(
@@ -403,7 +500,6 @@ def _segment_transferred(
         InvalidPromptError,
         MaskOutputError,
         check_mask,
-        confident_pixels,
     )
     from graspview.perception.prompt_transfer import mask_agreement
 
@@ -414,13 +510,15 @@ def _segment_transferred(
         return ViewSegmentation(s, name, "none", None, visible_points=0, note=t.note)
     x0, y0, x1, y1 = (float(v) for v in t.prompts.boxes[0])
     record = ViewSegmentation(
-        s, name, "transferred", None, box=(x0, y0, x1, y1), visible_points=t.n_visible
+        s,
+        name,
+        "transferred",
+        None,
+        box=(x0, y0, x1, y1),
+        visible_points=t.n_visible,
+        prompts=t.prompts,
     )
-    depth = None
-    if takes_depth:
-        grid_depth = recon.depth[s].astype(np.float64) * scale
-        grid_depth[~confident_pixels(recon.confidence[s], cfg.min_relative_confidence)] = 0.0
-        depth = recon.sample_to_input(grid_depth, fill=0.0)
+    depth = _view_depth(recon, s, scale, cfg) if takes_depth else None
     try:
         mask = segment_image(segmenter, image, t.prompts, depth)
         check_mask(mask, image.shape[:2], getattr(segmenter, "name", ""))

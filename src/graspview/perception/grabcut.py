@@ -120,6 +120,8 @@ class GrabCutSegmenter:
     name = "grabcut"
     #: Callers that have a registered depth image pass it as ``segment(..., depth=...)``.
     accepts_depth = True
+    #: ``segment(..., certain=CertainPixels(fg, bg))`` takes hard constraints (the view vote).
+    accepts_certain = True
 
     def __init__(self, config: GrabCutConfig | None = None, **overrides: Any) -> None:
         base = config or GrabCutConfig()

@@ -177,11 +177,13 @@ def refine_views(
     K: NDArray[np.float64],
     T_base_cam: NDArray[np.float64],
     config: ViewConsistencyConfig | None = None,
+    cut_with_depth: bool = True,
 ) -> list[NDArray[np.bool_] | None]:
     """Each view with a mask and a prompt segmented again under the vote of the other views'
     ``masks`` (certain foreground / background inside the prompt's box, passed to the segmenter
     as ``certain=``). A view whose second cut is refused keeps its first mask; a view without a
-    mask or prompt stays None. The segmenter must take ``depth=`` and ``certain=`` (``grabcut``)."""
+    mask or prompt stays None. The segmenter must take ``depth=`` and ``certain=`` (``grabcut``);
+    ``cut_with_depth=False``: the depths serve the vote only, the second cut is from colour."""
     from graspview.errors import GraspViewError
     from graspview.perception.grabcut import CertainPixels
 
@@ -198,7 +200,10 @@ def refine_views(
         )
         try:
             mask = segmenter.segment(
-                image, prompts[s], depth=depths[s], certain=CertainPixels(fg, bg)
+                image,
+                prompts[s],
+                depth=depths[s] if cut_with_depth else None,
+                certain=CertainPixels(fg, bg),
             ).mask
         except GraspViewError:
             mask = first
