@@ -561,9 +561,11 @@ def test_rgb_only_shelf_tissue_box_is_refused_as_wider_than_the_gripper() -> Non
     reason="known failure (issue 21): GrabCut refuses this point prompt (its segment runs into the "
     "window's top, left and right edges: it leaks onto the floor and the dark wall past the pack; "
     "re-checked 2026-12-22, unchanged: the refusal is view 0's own cut, which the cross-view vote "
-    "of view_consistency does not touch), and from a box the fused stems keep too few points "
-    "above the fitted support plane; an earlier check here passed on a grasp 2 cm from points of "
-    "another cluster",
+    "of view_consistency does not touch; re-checked with the vote in the grasp path, "
+    "--view-vote others/all, same day: unchanged), and from a box the fused stems keep too few "
+    "points above the fitted support plane (28 of 48-49 kept: 95 % of the ~16,100 fused target "
+    "points lie within 4.9 mm of it, inside its 6 mm band, with or without the vote); an earlier "
+    "check here passed on a grasp 2 cm from points of another cluster",
 )
 def test_rgb_only_grasp_on_real_shelf_chenille_stems() -> None:
     capture = _shelf_capture()

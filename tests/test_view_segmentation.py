@@ -134,6 +134,32 @@ def test_all_views_grasp_end_to_end_and_record_the_views(
     assert [r["prompt"] for r in record] == ["user", "transferred", "transferred"]
 
 
+def test_the_view_vote_runs_in_the_grasp_path_end_to_end(posed_views, tmp_path: Path) -> None:
+    # --view-vote all on the three sim views: every mask is cut again under the other two's vote
+    # (the reference's too, which becomes the result's mask), and the mango is still grasped.
+    from graspview.perception.grabcut import GrabCutSegmenter
+
+    v = posed_views
+    cfg = CaptureGraspConfig(view_vote="all")
+    result = grasp_from_capture(
+        _capture(v),
+        prompt_box=v["box"],
+        geometry=TrueDepthUpToScale(v),
+        segmenter=GrabCutSegmenter(),
+        config=cfg,
+    )
+    _check_mango_grasp(result, posed_views)
+    assert "view_vote" in result.timings_ms
+    assert not any("vote skipped" in n for n in result.notes), result.notes
+    assert result.mask.source.endswith("+view vote")
+    assert result.views[0].mask is result.mask
+    for r in result.views:
+        assert r.view == 0 or r.mask.source.endswith("+view vote")
+        assert _iou(r.mask.mask, v["segs"][r.view] == MANGO) >= 0.9, r.view
+    record = json.loads(write_outputs(result, tmp_path / "out")["grasps.json"].read_text())
+    assert [r["mask_area_px"] for r in record["views"]] == [r.mask.area for r in result.views]
+
+
 def test_all_views_is_deterministic(all_views_run, posed_views) -> None:
     # GrabCut's colour models start from OpenCV's process-wide RNG: a second run in the same
     # process must still cut the same masks and plan the same grasps.
@@ -328,3 +354,58 @@ def test_transferred_masks_on_real_shelf_views() -> None:
     ious = [scores(r.mask.mask, outlines[ids[r.view]][obj])["iou"] for r in result.views]
     assert ious[0] > 0.88
     assert np.mean(ious[1:]) > 0.8 and min(ious[1:]) > 0.65, ious
+
+
+class _ReconstructedOnce:
+    """A geometry backend that reconstructs on its first call and answers every later call with
+    that reconstruction (the same images in each run of a test)."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.name, self.recon = inner, inner.name, None
+
+    def reconstruct(self, images, hints=None):
+        if self.recon is None:
+            self.recon = self.inner.reconstruct(images, hints)
+        return self.recon
+
+
+@pytest.mark.slow
+def test_the_view_vote_on_real_shelf_views() -> None:
+    # The tissue box of the ten real shelf views (mvs geometry), from the box of its outline in
+    # view 0, without and with the cross-view vote on the nine transferred views. Measured
+    # 2026-12-22 (README): mean IoU of the nine 0.860 -> 0.871 (view 1 0.727 -> 0.909, view 6
+    # 0.882 -> 0.811); view 0 keeps its own cut (0.927); the box is refused either way.
+    from graspview.bench.segment_quality import box_prompt, load_polygons, scores
+    from graspview.capture.grasp import _backend
+
+    root = Path(__file__).resolve().parents[1]
+    data = root.parent / "shared" / "data" / "apc16-shelf-dev"
+    if not (data / "poses.json").is_file():
+        pytest.skip(f"real posed views not found at {data}")
+    names = json.loads((data / "poses.json").read_text())["images"]
+    capture = load_capture(
+        [data / "rgb" / n for n in names], intrinsics=data / "K.json", poses=data / "poses.json"
+    )
+    outlines = load_polygons(root / "data" / "annotations" / "apc16-shelf-dev.json", capture.hw)
+    ids = [n.split(".")[0] for n in names]
+    obj = "kleenex_tissue_box"
+    box = box_prompt(outlines[ids[0]][obj]).tolist()
+    geometry = _ReconstructedOnce(_backend("geometry", "mvs", {})[0])
+    voted = CaptureGraspConfig(view_vote="others")
+    off = grasp_from_capture(capture, prompt_box=box, geometry=geometry)
+    vote = grasp_from_capture(capture, prompt_box=box, geometry=geometry, config=voted)
+    for result in (off, vote):  # "too_wide: ... wider in every direction than the gripper's ..."
+        assert not result.ok and result.reason.startswith("too_wide"), result.reason
+        assert "than the gripper's 85 mm opening" in result.reason
+        assert all(r.segmented for r in result.views), [r.note for r in result.views]
+    assert "view_vote" in vote.timings_ms and "view_vote" not in off.timings_ms
+    assert np.array_equal(vote.mask.mask, off.mask.mask)
+    assert all(r.mask.source.endswith("+view vote") for r in vote.views[1:])
+
+    def ious(result) -> list[float]:
+        return [scores(r.mask.mask, outlines[ids[r.view]][obj])["iou"] for r in result.views]
+
+    before, after = ious(off), ious(vote)
+    assert np.mean(after[1:]) > 0.85 and min(after[1:]) > 0.75, after
+    assert np.mean(after[1:]) > np.mean(before[1:]), (before, after)
+    assert after[1] > before[1] + 0.1, (before, after)

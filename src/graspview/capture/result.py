@@ -73,7 +73,8 @@ class CaptureGraspConfig:
     other views' masks on the reconstruction's depth
     (:func:`graspview.perception.view_consistency.refine_views`, tuned by ``view_consistency``;
     only for a segmenter that takes certain pixels, ``grabcut``): ``others`` the views segmented
-    from transferred prompts, ``all`` the reference view too, ``off`` none.
+    from transferred prompts, ``all`` the reference view too, ``off`` none; ``view_vote_depth``:
+    the second cuts get the reconstruction's depth too (the vote uses it either way).
     """
 
     plane_distance: float = 0.006
@@ -96,6 +97,7 @@ class CaptureGraspConfig:
     segment_views_depth: bool = False
     prompt_transfer: PromptTransferConfig = field(default_factory=PromptTransferConfig)
     view_vote: str = "off"
+    view_vote_depth: bool = False
     view_consistency: ViewConsistencyConfig = field(default_factory=ViewConsistencyConfig)
 
     def __post_init__(self) -> None:

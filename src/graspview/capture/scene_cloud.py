@@ -319,7 +319,8 @@ def _view_masks(
     assert mask_grid is not None
     masks_grid: list[NDArray[np.bool_] | None] = [mask_grid] + [None] * (S - 1)
     records: list[ViewSegmentation] = []
-    reference, notes = None, ()
+    reference: NDArray[np.bool_] | None = None
+    notes: tuple[str, ...] = ()
     if cfg.segment_views == "all" and S > 1 and segmenter is not None:
         with timer("view_segmentation"):
             records = segment_other_views(capture, recon, scale, mask_grid, segmenter, cfg, label)
@@ -349,7 +350,7 @@ def vote_on_views(
     ``mask`` (from ``prompts``) each cut again under the vote of the other views' masks (the
     reference mask votes either way), on the reconstruction's metric depth of the
     confident pixels (:func:`graspview.perception.view_consistency.refine_views`; the second cut
-    gets that depth too only with ``cfg.segment_views_depth``). Skipped, with a note, for a
+    gets that depth too only with ``cfg.view_vote_depth``). Skipped, with a note, for a
     segmenter that takes no certain pixels and where too few views have a mask to vote. The
     workspace mask clips the redrawn reference mask as it did the first; ``masks_grid`` of the
     answer is left empty (the caller grids the masks)."""
@@ -384,16 +385,17 @@ def vote_on_views(
         capture.K,
         capture.T_base_cam,
         cfg.view_consistency,
-        cut_with_depth=cfg.segment_views_depth,
+        cut_with_depth=cfg.view_vote_depth,
     )
     reference = refined[0] if cfg.view_vote == "all" else None
     if reference is not None and capture.workspace is not None:
         reference = reference & capture.workspace
     voted = []
     for r in records:
-        new = refined[r.view] if r.mask is not None and r.prompts is not None else None
-        if new is not None and new is not r.mask.mask:
-            r = replace(r, mask=Mask(new, r.mask.score, f"{r.mask.source}+view vote"))
+        first = r.mask
+        new = refined[r.view] if first is not None and r.prompts is not None else None
+        if first is not None and new is not None and new is not first.mask:
+            r = replace(r, mask=Mask(new, first.score, f"{first.source}+view vote"))
         voted.append(r)
     return _ViewMasks([], voted, reference, ())
 
