@@ -15,8 +15,9 @@ Two paths, as in the paper:
   the backend is metric, the target segmented in the reference (first) view from the prompt and
   in every other view from that mask carried there through the poses and the reconstruction's depth
   (:mod:`graspview.perception.prompt_transfer`; ``segment_views="reference"``: the reference view
-  only), the masks voted over in the fusion, then the same extraction, planning and collision
-  check.
+  only), optionally each view cut again under the other views' masks
+  (``view_vote``, :mod:`graspview.perception.view_consistency`; off by default), the masks voted
+  over in the fusion, then the same extraction, planning and collision check.
 
 Grasps are planned in the reference camera's OpenCV frame (``images[0]``) and written as GraspNet
 ``GraspGroup`` rows (see :mod:`graspview.grasping.base`), and in the robot base frame when a pose is
