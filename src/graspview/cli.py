@@ -180,6 +180,12 @@ class SegmentViews(str, Enum):
     reference = "reference"
 
 
+class ViewVote(str, Enum):
+    off = "off"
+    others = "others"
+    all = "all"
+
+
 class RobotChecks(str, Enum):
     cloud = "cloud"
     truth = "truth"
@@ -352,6 +358,11 @@ SEGMENT_VIEWS_HELP = (
     "noted in grasps.json), and the fusion votes the target over all masks; reference segments "
     "the first image only."
 )
+VIEW_VOTE_HELP = (
+    "RGB-only path with --segment-views all: cut the views' masks again under the vote of the "
+    "other views' masks, carried through the reconstruction's depth (grabcut only): others the "
+    "views cut from transferred prompts, all the first image too, off none."
+)
 
 
 @app.command()
@@ -409,6 +420,7 @@ def grasp(
     segment_views: Annotated[SegmentViews, typer.Option(help=SEGMENT_VIEWS_HELP)] = (
         SegmentViews.all
     ),
+    view_vote: Annotated[ViewVote, typer.Option(help=VIEW_VOTE_HELP)] = ViewVote.off,
 ) -> None:
     """Grasps on your own capture: one RGB-D frame, or posed RGB views."""
     from graspview.capture.result import CaptureGraspConfig
@@ -416,7 +428,10 @@ def grasp(
 
     options = {"grounding": {"model_path": grounder_model}} if grounder_model else None
     config = CaptureGraspConfig(
-        fusion=fusion.value, fusion_refine=refine, segment_views=segment_views.value
+        fusion=fusion.value,
+        fusion_refine=refine,
+        segment_views=segment_views.value,
+        view_vote=view_vote.value,
     )
     code = grasp_command(
         rgb, depth, depth_scale, intrinsics, poses, prompt_box, prompt_point, query, segmenter,
@@ -717,6 +732,13 @@ def bench_segment_quality(
     depth_scale: Annotated[float, typer.Option(help="Stored depth units per metre.")] = 1000.0,
     out: Annotated[Path | None, typer.Option(help="Write results.json here.")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    posed: Annotated[
+        bool,
+        typer.Option(
+            help="With --data: also the posed inputs (mvs depth from the folder's poses, the "
+            "cross-view vote); costs one mvs reconstruction of the folder."
+        ),
+    ] = True,
 ) -> None:
     """IoU / precision / recall of the CPU segmenters from a box and from a point prompt, on real
     posed views (--data) or on sim scenes."""
@@ -725,7 +747,7 @@ def bench_segment_quality(
     raise typer.Exit(
         segment_quality_command(
             data, reference=reference, labels=tuple(label or ()), scenes=scenes,
-            depth_scale=depth_scale, json_out=json_out, out=out,
+            depth_scale=depth_scale, json_out=json_out, out=out, posed=posed,
         )
     )  # fmt: skip
 

@@ -15,8 +15,9 @@ Two paths, as in the paper:
   the backend is metric, the target segmented in the reference (first) view from the prompt and
   in every other view from that mask carried there through the poses and the reconstruction's depth
   (:mod:`graspview.perception.prompt_transfer`; ``segment_views="reference"``: the reference view
-  only), the masks voted over in the fusion, then the same extraction, planning and collision
-  check.
+  only), optionally each view cut again under the other views' masks
+  (``view_vote``, :mod:`graspview.perception.view_consistency`; off by default), the masks voted
+  over in the fusion, then the same extraction, planning and collision check.
 
 Grasps are planned in the reference camera's OpenCV frame (``images[0]``) and written as GraspNet
 ``GraspGroup`` rows (see :mod:`graspview.grasping.base`), and in the robot base frame when a pose is
@@ -35,7 +36,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -325,8 +326,11 @@ def grasp_from_capture(
     else:
         mask_in = mask.mask if capture.workspace is None else mask.mask & capture.workspace
         cloud = rgb_cloud(
-            capture, mask_in, built.reconstructor, cfg, timer, built.segmenter, prompts.label
-        )
+            capture, mask_in, built.reconstructor, cfg, timer, built.segmenter, prompts.label,
+            prompts,
+        )  # fmt: skip
+        if cloud.reference_mask is not None:  # the reference view redrawn by the view vote
+            mask = replace(mask, mask=cloud.reference_mask, source=f"{mask.source}+view vote")
     T_base_cam0 = None if capture.T_base_cam is None else capture.T_base_cam[0]
     target = extract_capture_target(
         cloud.points_cam, cloud.target, T_base_cam0, cfg, timer, cloud.source_path
