@@ -11,6 +11,7 @@ from graspview.geometry.camera import look_at
 from graspview.geometry.se3 import inv_pose, make_pose, rot_z, transform_points
 from graspview.grasping.antipodal import (
     MIN_OBJECT_POINTS,
+    AntipodalConfig,
     AntipodalPlanner,
     complete_to_support,
     estimate_normals,
@@ -226,6 +227,36 @@ def test_box_wider_than_the_gripper_yields_no_grasp_across_it() -> None:
     corners = np.array([[0.5 + sx * 0.06, sy * 0.06] for sx in (-1, 1) for sy in (-1, 1)])
     to_corner = np.linalg.norm(T[:, None, :2, 3] - corners[None], axis=2).min(axis=1)
     assert np.all(to_corner < 0.03)
+
+
+def _top_down_axis_offsets(grasps, T_base_cam, axis_xy):
+    """Per grasp from above (approach within 45 degrees of straight down): the horizontal
+    distance between its closing line and a vertical axis through ``axis_xy`` (base frame)."""
+    T = tcp_base(grasps, T_base_cam)
+    top_down = T[:, 2, 2] < -np.cos(np.deg2rad(45))
+    closing = T[top_down, :3, 0]
+    across = np.cross(closing, [0.0, 0.0, 1.0])
+    centres = transform_points(T_base_cam, grasps.translations)[top_down]
+    d = np.c_[axis_xy[0] - centres[:, 0], axis_xy[1] - centres[:, 1], np.zeros(len(centres))]
+    return np.abs(np.einsum("ij,ij->i", d, across)) / np.linalg.norm(across, axis=1)
+
+
+def test_a_cylinder_wider_than_the_opening_gets_no_off_axis_chord_grasp() -> None:
+    # 82 mm across (a mug's body): too wide through its axis, so from above the only candidates
+    # are chords off the axis, whose contacts touch the pads' edges; the object squeezes out
+    # sideways there. Issue 19: these closed on nothing or slipped in clutter-removal runs.
+    def planned(config):
+        rng = np.random.default_rng(4)
+        shape = cylinder_surface(0.041, 0.10, (0.5, 0.0, 0.05), 40000, rng)
+        obj, scene, T_base_cam, gravity = single_view(*shape, rng)
+        grasps = AntipodalPlanner(config).plan(
+            obj, scene, rng=rng, approach_hint_cam=gravity, gravity_cam=gravity
+        )
+        return _top_down_axis_offsets(grasps, T_base_cam, OBJECT_XY)
+
+    assert np.all(planned(AntipodalConfig()) < 0.008)
+    # The check has teeth: counting contacts across the pads' whole breadth, chords come back.
+    assert np.any(planned(AntipodalConfig(contact_breadth_fraction=1.0)) > 0.015)
 
 
 def test_long_box_is_grasped_across_its_narrow_side_only() -> None:

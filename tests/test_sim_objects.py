@@ -155,3 +155,27 @@ def test_scripted_grasps_fit_the_2f85(kind: str) -> None:
         assert tip_z + spec.rest_height_m > 0.0
         # The closing axis (TCP +x) is horizontal: the fingers close parallel to the table.
         assert abs(T[2, 0]) < 1e-9
+
+
+def test_mug_is_hollow_for_physics_as_it_looks() -> None:
+    # A ray down the mug's axis meets its base, not a lid at the rim (issue 19: a solid collision
+    # cylinder made the rim grasp, the catalogue's own, physically impossible).
+    _, model, infos = _world_with(["mug"])
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    axis = data.geom(f"{infos[0].name}/col_base").xpos.copy()  # the cup's axis (the object
+    R = data.body(infos[0].name).xmat.reshape(3, 3)  # frame's origin is the bounding box centre)
+    bottom = axis[2] - 0.004
+    groups = np.zeros(6, dtype=np.uint8)
+    groups[GROUP_COLLISION] = 1
+    geom = np.zeros(1, dtype=np.int32)
+
+    def hit_height(offset_obj: np.ndarray) -> float:
+        start = axis + R @ offset_obj
+        start[2] = bottom + 0.3
+        d = mujoco.mj_ray(model, data, start, np.array([0.0, 0.0, -1.0]), groups, 1, -1, geom)
+        return float(start[2] - d - bottom)
+
+    assert hit_height(np.zeros(3)) < 0.012  # the base (8 mm), not the 95 mm rim
+    assert hit_height(np.array([0.020, 0.015, 0.0])) < 0.012
+    assert hit_height(np.array([-0.039, 0.0, 0.0])) == pytest.approx(0.095, abs=0.003)  # rim

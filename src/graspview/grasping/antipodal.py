@@ -87,9 +87,17 @@ class AntipodalConfig:
     n_closing_axes: int = 6  # closing axes around each surface approach (half circle)
     # Pad centre below the surface; negative values keep the tips high enough for flat objects.
     surface_depths: tuple[float, ...] = (-0.014, -0.002, 0.01, 0.022, 0.034)
-    width_clearance: float = 0.008  # opening beyond the object's extent, each side
+    # Opening beyond the object's extent, each side. 4 mm lets the 2F-85 (85 mm) take objects up to
+    # 77 mm across (a jar lid, a chips can, a cereal box's 70 mm side); with 8 mm they were "too
+    # wide" and only off-axis grasps were left (issue 19).
+    width_clearance: float = 0.004
     min_region_points: int = 8
     contact_band: float = 0.002  # points this close to an extreme count as its contact
+    # Contacts must lie in this middle share of the pads' breadth. WHY: an object wider than the
+    # opening (an 80 mm jar) otherwise yields off-axis chords whose only contacts touch the pads'
+    # edges with normals at the edge of the friction cone: in clutter-removal runs these closed
+    # on nothing or slipped as the object squeezed out sideways (issue 19).
+    contact_breadth_fraction: float = 0.5
     collision_margin: float = 0.002  # as execution checks it (grasping.execute)
     # A stray point (a flying pixel) is not a wall: this many points inside a box make a hit.
     collision_min_points: int = 2
@@ -425,8 +433,10 @@ def _extreme_contact_alignment(
     y_min: float,
     y_max: float,
     band: float,
+    contact_half_breadth: float,
 ) -> float:
-    """Antipodality of one candidate: the worse of the best-aligned normals at its two extremes."""
+    """Antipodality of one candidate: the worse of the best-aligned normals at its two extremes,
+    counting only contacts within ``contact_half_breadth`` of the pads' middle (their z)."""
     # Antipodality: how well the normals at each extreme contact line up with the closing axis.
     lo_best = 0.0
     hi_best = 0.0
@@ -439,6 +449,8 @@ def _extreme_contact_alignment(
         lx = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz
         lz = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz
         if lx < x_lo or lx > x_hi or lz < -half_height or lz > half_height:
+            continue
+        if lz < -contact_half_breadth or lz > contact_half_breadth:
             continue
         ly = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
         ny = abs(R[0, 1] * normals[i, 0] + R[1, 1] * normals[i, 1] + R[2, 1] * normals[i, 2])
@@ -464,6 +476,7 @@ def _evaluate_candidates(
     max_extent: float,
     min_points: int,
     band: float,
+    contact_half_breadth: float,
     with_contacts: bool,
 ) -> tuple[
     NDArray[np.int64],
@@ -498,7 +511,20 @@ def _evaluate_candidates(
         if not with_contacts:
             continue
         antipodal[c] = _extreme_contact_alignment(
-            points, normals, R, cx, cy, cz, x_lo, x_hi, half_height, reach_sq, y_min, y_max, band
+            points,
+            normals,
+            R,
+            cx,
+            cy,
+            cz,
+            x_lo,
+            x_hi,
+            half_height,
+            reach_sq,
+            y_min,
+            y_max,
+            band,
+            contact_half_breadth,
         )
         mid_x = 0.5 * (x_lo + x_hi)
         half_x = 0.5 * (x_hi - x_lo)
@@ -545,6 +571,7 @@ def centre_between_pads(
         geo.max_width if max_extent is None else float(max_extent),
         int(min_points),
         0.0,
+        geo.finger_half_breadth,
         False,
     )
     return status == _OK, t + shift[:, None] * R[:, :, 1], extent
@@ -787,9 +814,10 @@ class AntipodalPlanner:
         centres = np.ascontiguousarray(np.concatenate([c_pair, c_surf]))
         return rotations, centres
 
-    def _pad_window(self) -> tuple[float, float, float, float, float, int, float]:
+    def _pad_window(self) -> tuple[float, float, float, float, float, int, float, float]:
         """The evaluator's window and limits: the pads' x range, half breadth and half opening,
-        the widest extent that fits, the fewest points between the pads and the contact band."""
+        the widest extent that fits, the fewest points between the pads, the contact band and the
+        half breadth of the pads' middle, where the contacts must be."""
         cfg, geo = self.config, self.geometry
         depth = geo.pad_centre_behind_tip
         x_hi = depth
@@ -802,6 +830,7 @@ class AntipodalPlanner:
             geo.max_width - 2.0 * cfg.width_clearance,
             cfg.min_region_points,
             cfg.contact_band,
+            cfg.contact_breadth_fraction * geo.finger_half_breadth,
         )
 
     def _evaluate(
@@ -847,7 +876,7 @@ class AntipodalPlanner:
         solid_n: NDArray[np.float64],
         rotations: NDArray[np.float64],
         centres: NDArray[np.float64],
-        evaluate_args: tuple[float, float, float, float, float, int, float],
+        evaluate_args: tuple[float, float, float, float, float, int, float, float],
         cos_cone: float,
         rng: np.random.Generator,
     ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
@@ -866,7 +895,7 @@ class AntipodalPlanner:
             rotations,
             centres,
             *coarse_args,
-            cfg.contact_band,
+            *evaluate_args[6:],
             True,
         )
         status[(status == _OK) & (antip_c < cos_cone - cfg.coarse_cone_slack)] = _OUTSIDE_CONE

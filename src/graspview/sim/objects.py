@@ -166,6 +166,25 @@ def _box(
     return CollisionPart(name, "box", tuple(e / 2 for e in ext), pos, q)
 
 
+def _ring_wall(
+    name: str, r: float, thickness: float, z0: float, z1: float, n: int
+) -> list[CollisionPart]:
+    """A cylindrical wall of outer radius ``r`` as ``n`` boxes around the axis (MuJoCo has no
+    hollow primitive): each box spans its chord of the outer circle, so the outside is as round as
+    an ``n``-gon allows and no gap opens between neighbours."""
+    chord = 2.0 * r * np.sin(np.pi / n)
+    centre = r * np.cos(np.pi / n) - thickness / 2
+    return [
+        _box(
+            f"{name}{i}",
+            (thickness, chord + thickness, z1 - z0),
+            (centre * np.cos(a), centre * np.sin(a), (z0 + z1) / 2),
+            yaw=float(a),
+        )
+        for i, a in enumerate(2.0 * np.pi * np.arange(n) / n)
+    ]
+
+
 def _build_kettle() -> Built:
     from graspview.sim import meshes as M
 
@@ -433,10 +452,11 @@ def _build_mug() -> Built:
         VisualPart("vis_cup", cup, (0.9, 0.9, 0.88), "speckle"),
         VisualPart("vis_handle", handle, (0.9, 0.9, 0.88), "speckle"),
     ]
-    cols = [
-        _cyl("col_cup", r, 0, h),
-        _box("col_handle", (0.024, 0.012, 0.06), (r + 0.014, 0, 0.05)),
-    ]
+    # Hollow like its mesh: a base and a ring of wall boxes. WHY: a solid cylinder made the rim
+    # grasp (the catalogue's, and what a planner sees from above: an open cup) physically
+    # impossible, the inner finger landing on an invisible lid (issue 19).
+    cols = [_cyl("col_base", r, 0, 0.008), *_ring_wall("col_wall", r, wall, 0.008, h, 16)]
+    cols.append(_box("col_handle", (0.024, 0.012, 0.06), (r + 0.014, 0, 0.05)))
     return visuals, cols, [(top_down_grasp(r - wall / 2, 0, h - 0.015, 0.0), wall)]
 
 
