@@ -48,7 +48,15 @@ def _fake_run(options: CL.ClearOptions) -> dict:
                 "fake",
                 (target.name,) if ok else (),
                 knocked,
-                episode={"status": status, "timings_ms": {"total": 1000.0}},
+                episode={
+                    "status": status,
+                    "timings_ms": {"total": 1000.0},
+                    # a success after an empty grasp; a failed grasp; no motion without a grasp
+                    "attempts": [{"status": "empty_grasp"}, {"status": "collision"}]
+                    + ([{"status": "success"}] if ok else [])
+                    if status != "no_grasp"
+                    else [],
+                },
                 executed=status != "no_grasp",
             )
 
@@ -134,6 +142,11 @@ def test_runner_report_and_resume(tmp_path) -> None:
         assert cell["gsr"] == pytest.approx(successes / attempts)
         assert cell["dr"] == pytest.approx(removed / (4 * 5))
         assert cell["gsr_executed"] == pytest.approx(successes / executed)
+        moved = sum(rd["grasps_moved_for"] for r in mine for rd in r["rounds"])
+        assert moved == sum(2 if rd["success"] else 1 for r in mine for rd in r["rounds"]
+                            if rd["executed"])  # fmt: skip
+        assert cell["grasps_moved"] == moved and moved > executed
+        assert cell["gsr_per_grasp"] == pytest.approx(successes / moved)
         lo, hi = cell["gsr_ci95"]
         assert lo <= cell["gsr"] <= hi
         gsrs = [r["gsr"] for r in mine]

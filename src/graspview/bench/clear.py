@@ -261,6 +261,9 @@ def cell_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     successes = sum(int(r.get("successes") or 0) for r in used)
     executed = sum(int(r.get("executed") or 0) for r in used)
     episodes = sum(int(r.get("episodes") or 0) for r in used)
+    # Grasps the robot moved for, every round's episode counted: a round may try up to K ranked
+    # grasps where VGN and GIGA try one, so this is their unit of an attempt.
+    moved = sum(int(rd.get("grasps_moved_for") or 0) for r in used for rd in r.get("rounds") or [])
     present = sum(len(r.get("objects_matching") or []) for r in used)
     removed = sum(
         len(set(r.get("removed") or []) & set(r.get("objects_matching") or [])) for r in used
@@ -288,6 +291,9 @@ def cell_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "executed": executed,
         "gsr_executed": successes / executed if executed else math.nan,
         "gsr_executed_ci95": list(wilson_interval(min(successes, executed), executed)),
+        "grasps_moved": moved,
+        "gsr_per_grasp": successes / moved if moved else math.nan,
+        "gsr_per_grasp_ci95": list(wilson_interval(min(successes, moved), moved)),
         "episodes_per_round": episodes / attempts if attempts else math.nan,
         "objects_present": present,
         "removed": removed,
@@ -453,9 +459,11 @@ def _intro_lines() -> list[str]:
         f"Beside them, {PUBLISHED_LABEL}. Comparable in kind, not in value.",
         "",
         "GSR pooled counts every round, a round that found no grasp to execute as a failure; "
-        "GSR of executed grasps counts only rounds that moved for a grasp, as VGN and GIGA "
-        "count attempts (their planner's 'no grasp detected' ends the scene uncounted). Mean "
-        "± sd: of the per-run GSR and DR over runs (published: over seeds of 100 scenes each).",
+        "GSR of rounds that moved counts only rounds that moved for a grasp (VGN and GIGA's "
+        "'no grasp detected' ends the scene uncounted); GSR per grasp moved for divides the "
+        "successes by every grasp the robot moved for, since a round's episode tries up to K "
+        "ranked grasps where VGN and GIGA try one: it is their unit of an attempt. Mean ± sd: "
+        "of the per-run GSR and DR over runs (published: over seeds of 100 scenes each).",
     ]
 
 
@@ -478,7 +486,8 @@ def _scene_table(
                 str(c["runs"]),
                 _rate(c["gsr"], c["gsr_ci95"], c["attempts"], "rounds"),
                 _rate(c["dr"], c["dr_ci95"], c["objects_present"], "objects"),
-                _rate(c["gsr_executed"], c["gsr_executed_ci95"], c["executed"], "grasps"),
+                _rate(c["gsr_executed"], c["gsr_executed_ci95"], c["executed"], "rounds"),
+                _rate(c["gsr_per_grasp"], c["gsr_per_grasp_ci95"], c["grasps_moved"], "grasps"),
                 _pm(c["gsr_run_mean"], c["gsr_run_sd"]),
                 _pm(c["dr_run_mean"], c["dr_run_sd"]),
                 str(c["knocked_off"]),
@@ -491,7 +500,7 @@ def _scene_table(
             if layout in per_layout:
                 g, gs, d, ds = per_layout[layout]
                 body.append(
-                    [f"{name} (published)", "–", "–", "–", "–", f"{g:g} ± {gs:g}",
+                    [f"{name} (published)", "–", "–", "–", "–", "–", f"{g:g} ± {gs:g}",
                      f"{d:g} ± {ds:g}", "–", "–", "–"]
                 )  # fmt: skip
     lines += _md(
@@ -500,7 +509,8 @@ def _scene_table(
             "runs",
             "GSR % pooled",
             "DR % pooled",
-            "GSR % of executed grasps",
+            "GSR % of rounds that moved",
+            "GSR % per grasp moved for",
             "GSR % mean ± sd",
             "DR % mean ± sd",
             "knocked off",
