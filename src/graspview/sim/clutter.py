@@ -29,6 +29,19 @@ What differs here, and why:
   (packed, 12 placement attempts in all); here a scene always has ``n_objects``: such a try is
   rejected and another one is drawn (counted in ``rejected``), so every scene's declutter rate
   has the same denominator.
+- VGN and GIGA scale each object by a random 0.7-0.9 (packed; 0.8-1.0 pile) when they place it
+  (``ClutterRemovalSim.generate_packed_scene`` in GIGA's ``src/vgn/simulation.py``) for a free
+  Panda hand opening 80 mm; ours are unscaled for a 2F-85 opening 85 mm on an arm. That makes our
+  packed pool harder in one respect, kept on purpose (the issue names the catalogue's objects):
+  four of its nine kinds are within 15 mm of the opening where they must be held (the 70 mm
+  cereal box, the 76 mm chips can, the 80 mm jar by its 72 mm lid, the 82 mm mug by its rim or
+  handle) and the kettle (17 cm across) only by its 22 mm handle bar. ``bench clear`` reports
+  rounds per kind so this shows.
+- A VGN/GIGA attempt executes one grasp (their ``clutter_removal.py``: ``grasps[0]``); a round
+  here is a GraspView episode, which may move for up to K ranked grasps, and the ``graspable``
+  policy may pass to another object when one finds nothing to execute (:mod:`graspview.clear`).
+  Per round that is kinder than theirs, so ``bench clear`` also reports the success rate per
+  grasp moved for, their unit.
 
 The clutter sits in front of the arm around ``CENTRE_XY``. The *overview pose* is a wrist view of
 the whole workspace from ``OVERVIEW_DISTANCE_M`` at ``OVERVIEW_ELEVATION_DEG``, from the robot's
