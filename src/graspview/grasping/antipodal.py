@@ -51,12 +51,13 @@ from graspview.pointcloud.normals import estimate_normals as pointcloud_normals
 MIN_OBJECT_POINTS = 20
 
 # Codes returned by the numba evaluator.
-_OK, _FEW_POINTS, _TOO_WIDE, _OUTSIDE_CONE, _PRUNED = 0, 1, 2, 3, 4
+_OK, _FEW_POINTS, _TOO_WIDE, _OUTSIDE_CONE, _PRUNED, _EDGE_CONTACT = 0, 1, 2, 3, 4, 5
 _STATUS_NAMES = {
     _FEW_POINTS: "too few points",
     _TOO_WIDE: "too wide",
     _OUTSIDE_CONE: "outside cone",
     _PRUNED: "pruned (coarse pass)",
+    _EDGE_CONTACT: "contact only at the pads' edges",
 }
 
 
@@ -93,10 +94,12 @@ class AntipodalConfig:
     width_clearance: float = 0.004
     min_region_points: int = 8
     contact_band: float = 0.002  # points this close to an extreme count as its contact
-    # Contacts must lie in this middle share of the pads' breadth. WHY: an object wider than the
-    # opening (an 80 mm jar) otherwise yields off-axis chords whose only contacts touch the pads'
-    # edges with normals at the edge of the friction cone: in clutter-removal runs these closed
-    # on nothing or slipped as the object squeezed out sideways (issue 19).
+    # The material under this middle share of the pads' breadth must reach both extremes along
+    # the closing axis (within contact_band). WHY: an object wider than the opening (an 80 mm jar)
+    # otherwise yields chords off its axis, touched only by the pads' edges with normals at the
+    # edge of the friction cone: in clutter-removal runs these closed on nothing or slipped as
+    # the object squeezed out sideways (issue 19). A bar across the pads (a kettle's handle) or a
+    # face reaches its extremes under the middle too, so it keeps its grasps.
     contact_breadth_fraction: float = 0.5
     collision_margin: float = 0.002  # as execution checks it (grasping.execute)
     # A stray point (a flying pixel) is not a wall: this many points inside a box make a hit.
@@ -433,10 +436,8 @@ def _extreme_contact_alignment(
     y_min: float,
     y_max: float,
     band: float,
-    contact_half_breadth: float,
 ) -> float:
-    """Antipodality of one candidate: the worse of the best-aligned normals at its two extremes,
-    counting only contacts within ``contact_half_breadth`` of the pads' middle (their z)."""
+    """Antipodality of one candidate: the worse of the best-aligned normals at its two extremes."""
     # Antipodality: how well the normals at each extreme contact line up with the closing axis.
     lo_best = 0.0
     hi_best = 0.0
@@ -450,8 +451,6 @@ def _extreme_contact_alignment(
         lz = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz
         if lx < x_lo or lx > x_hi or lz < -half_height or lz > half_height:
             continue
-        if lz < -contact_half_breadth or lz > contact_half_breadth:
-            continue
         ly = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
         ny = abs(R[0, 1] * normals[i, 0] + R[1, 1] * normals[i, 1] + R[2, 1] * normals[i, 2])
         # The best-aligned normal near each extreme: PCA normals at edges of thin parts mix in
@@ -461,6 +460,47 @@ def _extreme_contact_alignment(
         if y_max - band <= ly <= y_max and ny > hi_best:
             hi_best = ny
     return min(lo_best, hi_best)
+
+
+@njit(cache=True)
+def _edge_contact(
+    points: NDArray[np.float64],
+    R: NDArray[np.float64],
+    cx: float,
+    cy: float,
+    cz: float,
+    x_lo: float,
+    x_hi: float,
+    middle_half_breadth: float,
+    half_open: float,
+    reach_sq: float,
+    y_min: float,
+    y_max: float,
+    band: float,
+) -> bool:
+    """Whether either extreme along the closing axis is reached only near the pads' edges: the
+    material under the middle of the pads (``middle_half_breadth`` of their z) stops short of it
+    by more than ``band``."""
+    lo = 1e9
+    hi = -1e9
+    for i in range(points.shape[0]):
+        dx = points[i, 0] - cx
+        dy = points[i, 1] - cy
+        dz = points[i, 2] - cz
+        if dx * dx + dy * dy + dz * dz > reach_sq:
+            continue
+        lx = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz
+        if lx < x_lo or lx > x_hi:
+            continue
+        lz = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz
+        if lz < -middle_half_breadth or lz > middle_half_breadth:
+            continue
+        ly = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
+        if ly < -half_open or ly > half_open:
+            continue
+        lo = min(lo, ly)
+        hi = max(hi, ly)
+    return lo - y_min > band or y_max - hi > band
 
 
 @njit(cache=True)
@@ -524,8 +564,13 @@ def _evaluate_candidates(
             y_min,
             y_max,
             band,
-            contact_half_breadth,
         )
+        if contact_half_breadth < half_height and _edge_contact(
+            points, R, cx, cy, cz, x_lo, x_hi, contact_half_breadth, half_open, reach_sq,
+            y_min, y_max, band,
+        ):  # fmt: skip
+            status[c] = _EDGE_CONTACT
+            continue
         mid_x = 0.5 * (x_lo + x_hi)
         half_x = 0.5 * (x_hi - x_lo)
         off_x = abs(sum_x / count - mid_x) / half_x
@@ -817,7 +862,7 @@ class AntipodalPlanner:
     def _pad_window(self) -> tuple[float, float, float, float, float, int, float, float]:
         """The evaluator's window and limits: the pads' x range, half breadth and half opening,
         the widest extent that fits, the fewest points between the pads, the contact band and the
-        half breadth of the pads' middle, where the contacts must be."""
+        half breadth of the pads' middle, whose material must reach the extremes."""
         cfg, geo = self.config, self.geometry
         depth = geo.pad_centre_behind_tip
         x_hi = depth
@@ -895,7 +940,8 @@ class AntipodalPlanner:
             rotations,
             centres,
             *coarse_args,
-            *evaluate_args[6:],
+            cfg.contact_band,
+            self.geometry.finger_half_breadth,  # the edge test needs every point: fine pass only
             True,
         )
         status[(status == _OK) & (antip_c < cos_cone - cfg.coarse_cone_slack)] = _OUTSIDE_CONE
