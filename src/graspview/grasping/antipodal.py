@@ -15,8 +15,11 @@ Candidates come from two generators on a downsampled object cloud with PCA norma
 With gravity known, the unseen volume under the observed surface is filled first
 (:func:`complete_to_support`), so a visible front face is not mistaken for a thin wall.
 
-Each candidate is evaluated on the object points between the pads (required width, centring, and
-antipodality: the normals at the two extreme contacts must lie in the friction cone), re-centred
+Each candidate is evaluated on the object points between the pads (required width, at most the
+opening less ``width_clearance`` each side; centring; antipodality: the normals at the two extreme
+contacts must lie in the friction cone; and those extremes must be reached by the material under
+the middle of the pads, not only under their edges, as on a chord off the axis of a cylinder
+wider than the opening), re-centred
 along the closing axis, and checked best-first against the scene cloud with the finger, palm,
 wrist and camera boxes of :mod:`graspview.hardware.gripper` (gripper fully open, short approach
 sweep). The score blends antipodality, centring, balance about the centre of mass and approach
