@@ -15,8 +15,11 @@ Candidates come from two generators on a downsampled object cloud with PCA norma
 With gravity known, the unseen volume under the observed surface is filled first
 (:func:`complete_to_support`), so a visible front face is not mistaken for a thin wall.
 
-Each candidate is evaluated on the object points between the pads (required width, centring, and
-antipodality: the normals at the two extreme contacts must lie in the friction cone), re-centred
+Each candidate is evaluated on the object points between the pads (required width, at most the
+opening less ``width_clearance`` each side; centring; antipodality: the normals at the two extreme
+contacts must lie in the friction cone; and those extremes must be reached by the material under
+the middle of the pads, not only under their edges, as on a chord off the axis of a cylinder
+wider than the opening), re-centred
 along the closing axis, and checked best-first against the scene cloud with the finger, palm,
 wrist and camera boxes of :mod:`graspview.hardware.gripper` (gripper fully open, short approach
 sweep). The score blends antipodality, centring, balance about the centre of mass and approach
@@ -51,12 +54,13 @@ from graspview.pointcloud.normals import estimate_normals as pointcloud_normals
 MIN_OBJECT_POINTS = 20
 
 # Codes returned by the numba evaluator.
-_OK, _FEW_POINTS, _TOO_WIDE, _OUTSIDE_CONE, _PRUNED = 0, 1, 2, 3, 4
+_OK, _FEW_POINTS, _TOO_WIDE, _OUTSIDE_CONE, _PRUNED, _EDGE_CONTACT = 0, 1, 2, 3, 4, 5
 _STATUS_NAMES = {
     _FEW_POINTS: "too few points",
     _TOO_WIDE: "too wide",
     _OUTSIDE_CONE: "outside cone",
     _PRUNED: "pruned (coarse pass)",
+    _EDGE_CONTACT: "contact only at the pads' edges",
 }
 
 
@@ -87,9 +91,19 @@ class AntipodalConfig:
     n_closing_axes: int = 6  # closing axes around each surface approach (half circle)
     # Pad centre below the surface; negative values keep the tips high enough for flat objects.
     surface_depths: tuple[float, ...] = (-0.014, -0.002, 0.01, 0.022, 0.034)
-    width_clearance: float = 0.008  # opening beyond the object's extent, each side
+    # Opening beyond the object's extent, each side. 4 mm lets the 2F-85 (85 mm) take objects up to
+    # 77 mm across (a jar lid, a chips can, a cereal box's 70 mm side); with 8 mm they were "too
+    # wide" and only off-axis grasps were left (issue 19).
+    width_clearance: float = 0.004
     min_region_points: int = 8
     contact_band: float = 0.002  # points this close to an extreme count as its contact
+    # The material under this middle share of the pads' breadth must reach both extremes along
+    # the closing axis (within contact_band). WHY: an object wider than the opening (an 80 mm jar)
+    # otherwise yields chords off its axis, touched only by the pads' edges with normals at the
+    # edge of the friction cone: in clutter-removal runs these closed on nothing or slipped as
+    # the object squeezed out sideways (issue 19). A bar across the pads (a kettle's handle) or a
+    # face reaches its extremes under the middle too, so it keeps its grasps.
+    contact_breadth_fraction: float = 0.5
     collision_margin: float = 0.002  # as execution checks it (grasping.execute)
     # A stray point (a flying pixel) is not a wall: this many points inside a box make a hit.
     collision_min_points: int = 2
@@ -452,6 +466,47 @@ def _extreme_contact_alignment(
 
 
 @njit(cache=True)
+def _edge_contact(
+    points: NDArray[np.float64],
+    R: NDArray[np.float64],
+    cx: float,
+    cy: float,
+    cz: float,
+    x_lo: float,
+    x_hi: float,
+    middle_half_breadth: float,
+    half_open: float,
+    reach_sq: float,
+    y_min: float,
+    y_max: float,
+    band: float,
+) -> bool:
+    """Whether either extreme along the closing axis is reached only near the pads' edges: the
+    material under the middle of the pads (``middle_half_breadth`` of their z) stops short of it
+    by more than ``band``."""
+    lo = 1e9
+    hi = -1e9
+    for i in range(points.shape[0]):
+        dx = points[i, 0] - cx
+        dy = points[i, 1] - cy
+        dz = points[i, 2] - cz
+        if dx * dx + dy * dy + dz * dz > reach_sq:
+            continue
+        lx = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz
+        if lx < x_lo or lx > x_hi:
+            continue
+        lz = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz
+        if lz < -middle_half_breadth or lz > middle_half_breadth:
+            continue
+        ly = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
+        if ly < -half_open or ly > half_open:
+            continue
+        lo = min(lo, ly)
+        hi = max(hi, ly)
+    return lo - y_min > band or y_max - hi > band
+
+
+@njit(cache=True)
 def _evaluate_candidates(
     points: NDArray[np.float64],
     normals: NDArray[np.float64],
@@ -464,6 +519,7 @@ def _evaluate_candidates(
     max_extent: float,
     min_points: int,
     band: float,
+    contact_half_breadth: float,
     with_contacts: bool,
 ) -> tuple[
     NDArray[np.int64],
@@ -498,8 +554,26 @@ def _evaluate_candidates(
         if not with_contacts:
             continue
         antipodal[c] = _extreme_contact_alignment(
-            points, normals, R, cx, cy, cz, x_lo, x_hi, half_height, reach_sq, y_min, y_max, band
+            points,
+            normals,
+            R,
+            cx,
+            cy,
+            cz,
+            x_lo,
+            x_hi,
+            half_height,
+            reach_sq,
+            y_min,
+            y_max,
+            band,
         )
+        if contact_half_breadth < half_height and _edge_contact(
+            points, R, cx, cy, cz, x_lo, x_hi, contact_half_breadth, half_open, reach_sq,
+            y_min, y_max, band,
+        ):  # fmt: skip
+            status[c] = _EDGE_CONTACT
+            continue
         mid_x = 0.5 * (x_lo + x_hi)
         half_x = 0.5 * (x_hi - x_lo)
         off_x = abs(sum_x / count - mid_x) / half_x
@@ -545,6 +619,7 @@ def centre_between_pads(
         geo.max_width if max_extent is None else float(max_extent),
         int(min_points),
         0.0,
+        geo.finger_half_breadth,
         False,
     )
     return status == _OK, t + shift[:, None] * R[:, :, 1], extent
@@ -787,9 +862,10 @@ class AntipodalPlanner:
         centres = np.ascontiguousarray(np.concatenate([c_pair, c_surf]))
         return rotations, centres
 
-    def _pad_window(self) -> tuple[float, float, float, float, float, int, float]:
+    def _pad_window(self) -> tuple[float, float, float, float, float, int, float, float]:
         """The evaluator's window and limits: the pads' x range, half breadth and half opening,
-        the widest extent that fits, the fewest points between the pads and the contact band."""
+        the widest extent that fits, the fewest points between the pads, the contact band and the
+        half breadth of the pads' middle, whose material must reach the extremes."""
         cfg, geo = self.config, self.geometry
         depth = geo.pad_centre_behind_tip
         x_hi = depth
@@ -802,6 +878,7 @@ class AntipodalPlanner:
             geo.max_width - 2.0 * cfg.width_clearance,
             cfg.min_region_points,
             cfg.contact_band,
+            cfg.contact_breadth_fraction * geo.finger_half_breadth,
         )
 
     def _evaluate(
@@ -847,7 +924,7 @@ class AntipodalPlanner:
         solid_n: NDArray[np.float64],
         rotations: NDArray[np.float64],
         centres: NDArray[np.float64],
-        evaluate_args: tuple[float, float, float, float, float, int, float],
+        evaluate_args: tuple[float, float, float, float, float, int, float, float],
         cos_cone: float,
         rng: np.random.Generator,
     ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
@@ -867,6 +944,7 @@ class AntipodalPlanner:
             centres,
             *coarse_args,
             cfg.contact_band,
+            self.geometry.finger_half_breadth,  # the edge test needs every point: fine pass only
             True,
         )
         status[(status == _OK) & (antip_c < cos_cone - cfg.coarse_cone_slack)] = _OUTSIDE_CONE
