@@ -484,25 +484,9 @@ def _edge_contact(
     """Whether either extreme along the closing axis is reached only near the pads' edges: the
     material under the middle of the pads (``middle_half_breadth`` of their z) stops short of it
     by more than ``band``."""
-    lo = 1e9
-    hi = -1e9
-    for i in range(points.shape[0]):
-        dx = points[i, 0] - cx
-        dy = points[i, 1] - cy
-        dz = points[i, 2] - cz
-        if dx * dx + dy * dy + dz * dz > reach_sq:
-            continue
-        lx = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz
-        if lx < x_lo or lx > x_hi:
-            continue
-        lz = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz
-        if lz < -middle_half_breadth or lz > middle_half_breadth:
-            continue
-        ly = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
-        if ly < -half_open or ly > half_open:
-            continue
-        lo = min(lo, ly)
-        hi = max(hi, ly)
+    _, _, _, lo, hi = _pad_window_extent(
+        points, R, cx, cy, cz, x_lo, x_hi, middle_half_breadth, half_open, reach_sq
+    )
     return lo - y_min > band or y_max - hi > band
 
 
