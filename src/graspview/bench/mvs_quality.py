@@ -355,7 +355,7 @@ def mvs_quality_folder(
         raise PosedFolderError(
             folder.root / "depth", "has no depth image: the errors need a reference depth"
         )
-    geometry, result, wall = _reconstruct_folder(folder, overrides)
+    geometry, result, wall = reconstruct_folder(folder, overrides)
     recon = result.reconstruction
     rows: list[dict[str, Any]] = []
     pictures: list[Any] = []
@@ -376,7 +376,7 @@ def mvs_quality_folder(
     return payload
 
 
-def _reconstruct_folder(folder: Any, overrides: dict[str, Any] | None) -> tuple[Any, Any, float]:
+def reconstruct_folder(folder: Any, overrides: dict[str, Any] | None) -> tuple[Any, Any, float]:
     """``mvs`` on all the folder's views after a warm-up on two: (geometry, result, wall s)."""
     import time
 

@@ -267,14 +267,14 @@ class PosedViews:
 
 def posed_views(root: Path | str, depth_scale: float = 1000.0) -> PosedViews:
     """Load a posed folder and reconstruct it with ``mvs`` (the ``mvs-quality`` bench's run)."""
-    from graspview.bench.mvs_quality import _reconstruct_folder
+    from graspview.bench.mvs_quality import reconstruct_folder
     from graspview.capture.posed_folder import load_posed_folder, require_baseline
     from graspview.capture.result import CaptureGraspConfig
     from graspview.perception.base import confident_pixels
 
     folder = load_posed_folder(root, depth_scale=depth_scale, min_views=2)
     require_baseline(folder)
-    _, result, wall = _reconstruct_folder(folder, None)
+    _, result, wall = reconstruct_folder(folder, None)
     recon = result.reconstruction
     min_conf = CaptureGraspConfig().min_relative_confidence
     mvs_depth = []
