@@ -373,8 +373,10 @@ class _ReconstructedOnce:
 def test_the_view_vote_on_real_shelf_views() -> None:
     # The tissue box of the ten real shelf views (mvs geometry), from the box of its outline in
     # view 0, without and with the cross-view vote on the nine transferred views. Measured
-    # 2026-12-22 (README): mean IoU of the nine 0.860 -> 0.871 (view 1 0.727 -> 0.909, view 6
-    # 0.882 -> 0.811); view 0 keeps its own cut (0.927); the box is refused either way.
+    # 2026-12-22 on the merged code (the hand-eye pose prior; README): mean IoU of the nine
+    # 0.868 -> 0.872 (view 1 0.858 -> 0.907, view 6 0.826 -> 0.809; with the pose refinement
+    # before it 0.860 -> 0.871, view 1 0.727 -> 0.909); view 0 keeps its own cut (0.927); the box
+    # is refused either way.
     from graspview.bench.segment_quality import box_prompt, load_polygons, scores
     from graspview.capture.grasp import _backend
 
@@ -408,4 +410,4 @@ def test_the_view_vote_on_real_shelf_views() -> None:
     before, after = ious(off), ious(vote)
     assert np.mean(after[1:]) > 0.85 and min(after[1:]) > 0.75, after
     assert np.mean(after[1:]) > np.mean(before[1:]), (before, after)
-    assert after[1] > before[1] + 0.1, (before, after)
+    assert after[1] > before[1] + 0.03, (before, after)  # the view the vote mends most
