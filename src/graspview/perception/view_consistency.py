@@ -120,21 +120,61 @@ def cross_view_support(
     """The vote on the pixels of ``region`` (view ``view``, input resolution) by the other views
     that have a mask (``masks[j]`` not None). ``depths``: metres per view (0 = none); ``K``: (3, 3)
     shared or (S, 3, 3) intrinsics of the input images."""
-    from scipy import ndimage
-
-    from graspview.perception.grabcut import fill_depth
-
     cfg = config or ViewConsistencyConfig()
-    S = len(depths)
-    Ks = _as_K(K, S)
+    return _support(view, region, _VoteInputs.of(depths, masks, cfg), _as_K(K, len(depths)),
+                    T_base_cam, cfg)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class _VoteInputs:
+    """What every view's vote reads of the others, made once per set of views: the depths filled
+    over small gaps, and each mask's core (shrunk by ``band_px``) and reach (grown by it)."""
+
+    filled: list[NDArray[np.float64] | None]
+    core: list[NDArray[np.bool_] | None]
+    near: list[NDArray[np.bool_] | None]
+
+    @staticmethod
+    def of(
+        depths: Sequence[NDArray[np.floating[Any]] | None],
+        masks: Sequence[NDArray[np.bool_] | None],
+        cfg: ViewConsistencyConfig,
+    ) -> _VoteInputs:
+        from scipy import ndimage
+
+        from graspview.perception.grabcut import fill_depth
+
+        filled = [fill_depth(d, cfg.fill_px) if d is not None else None for d in depths]
+        core: list[NDArray[np.bool_] | None] = []
+        near: list[NDArray[np.bool_] | None] = []
+        for m in masks:
+            mask = None if m is None else np.asarray(m, dtype=bool)
+            if mask is not None and cfg.band_px > 0:
+                core.append(ndimage.binary_erosion(mask, iterations=cfg.band_px))
+                near.append(ndimage.binary_dilation(mask, iterations=cfg.band_px))
+            else:
+                core.append(mask)
+                near.append(mask)
+        return _VoteInputs(filled, core, near)
+
+
+def _support(
+    view: int,
+    region: NDArray[np.bool_],
+    inputs: _VoteInputs,
+    Ks: NDArray[np.float64],
+    T_base_cam: NDArray[np.float64],
+    cfg: ViewConsistencyConfig,
+) -> ViewSupport:
+    """:func:`cross_view_support` on inputs prepared once (:class:`_VoteInputs`)."""
+    S = len(inputs.filled)
     H, W = region.shape
     seen = np.zeros((H, W), np.int64)
     inside = np.zeros((H, W), np.int64)
     outside = np.zeros((H, W), np.int64)
-    depth_s = depths[view]
-    if depth_s is None:
+    filled = inputs.filled
+    if filled[view] is None:
         return ViewSupport(seen, inside, outside)
-    filled = [fill_depth(d, cfg.fill_px) if d is not None else None for d in depths]
     zs = np.asarray(filled[view])
     rows, cols = np.nonzero(region & (zs > 0))
     if rows.size == 0:
@@ -145,7 +185,8 @@ def cross_view_support(
     x = (cols - Kv[0, 2] - Kv[0, 1] * y / z) / Kv[0, 0] * z
     points_base = transform_points(T_base_cam[view], np.stack([x, y, z], axis=1))
     for j in range(S):
-        if j == view or masks[j] is None:
+        core, near = inputs.core[j], inputs.near[j]
+        if j == view or core is None or near is None:
             continue
         uv, zj = project(transform_points(inv_pose(T_base_cam[j]), points_base), Ks[j])
         ok = np.isfinite(uv).all(axis=1)
@@ -157,11 +198,6 @@ def cross_view_support(
             surface = np.where(ok, np.asarray(dj)[np.clip(v, 0, H - 1), np.clip(u, 0, W - 1)], 0.0)
             hidden = (surface > 0) & (surface < zj - cfg.occlusion_m - cfg.occlusion_rel * zj)
             ok &= ~hidden
-        mask_j = np.asarray(masks[j], dtype=bool)
-        core, near = mask_j, mask_j
-        if cfg.band_px > 0:
-            core = ndimage.binary_erosion(mask_j, iterations=cfg.band_px)
-            near = ndimage.binary_dilation(mask_j, iterations=cfg.band_px)
         seen[rows[ok], cols[ok]] += 1
         inside[rows[ok], cols[ok]] += core[v[ok], u[ok]]
         outside[rows[ok], cols[ok]] += ~near[v[ok], u[ok]]
@@ -187,6 +223,9 @@ def refine_views(
     from graspview.errors import GraspViewError
     from graspview.perception.grabcut import CertainPixels
 
+    cfg = config or ViewConsistencyConfig()
+    inputs = _VoteInputs.of(depths, masks, cfg)
+    Ks = _as_K(K, len(depths))
     out: list[NDArray[np.bool_] | None] = []
     for s, image in enumerate(images):
         first = masks[s]
@@ -195,9 +234,7 @@ def refine_views(
             continue
         H, W = image.shape[:2]
         region = _prompt_region(prompts[s], first, (H, W))
-        fg, bg = cross_view_support(s, region, depths, masks, K, T_base_cam, config).constraints(
-            config
-        )
+        fg, bg = _support(s, region, inputs, Ks, T_base_cam, cfg).constraints(config)
         try:
             mask = segmenter.segment(
                 image,
