@@ -75,6 +75,16 @@ def point_prompt(mask: NDArray[np.bool_]) -> NDArray[np.float64]:
     return np.array([float(u), float(v)])
 
 
+def reference_prompt(reference: NDArray[np.bool_], kind: str) -> Any:
+    """The prompt a bench gives for ``reference``: its tight box (``"box"``) or its innermost
+    pixel as a foreground point (``"point"``)."""
+    from graspview.perception.base import Prompts
+
+    if kind == "box":
+        return Prompts(boxes=box_prompt(reference)[None])
+    return Prompts(points=point_prompt(reference)[None], point_labels=np.ones(1, np.int64))
+
+
 def scores(mask: NDArray[np.bool_], reference: NDArray[np.bool_]) -> dict[str, float]:
     inter = float(np.logical_and(mask, reference).sum())
     union = float(np.logical_or(mask, reference).sum())
@@ -98,7 +108,6 @@ def reference_noise(reference: NDArray[np.bool_], px: int = 2) -> float:
 def measure(cases: Sequence[Case], variants: Sequence[tuple[str, dict[str, Any]]] = VARIANTS):
     """Rows of figures: one per case, segmenter, input (rgb / rgbd) and prompt (box / point)."""
     from graspview.errors import GraspViewError
-    from graspview.perception.base import Prompts
     from graspview.perception.grabcut import GrabCutSegmenter
 
     rows: list[dict[str, Any]] = []
@@ -106,12 +115,7 @@ def measure(cases: Sequence[Case], variants: Sequence[tuple[str, dict[str, Any]]
         seg = GrabCutSegmenter(**overrides)
         for case in cases:
             inputs = [("rgb", None)] + ([("rgbd", case.depth)] if case.depth is not None else [])
-            prompts = {
-                "box": Prompts(boxes=box_prompt(case.reference)[None]),
-                "point": Prompts(
-                    points=point_prompt(case.reference)[None], point_labels=np.ones(1, np.int64)
-                ),
-            }
+            prompts = {kind: reference_prompt(case.reference, kind) for kind in ("box", "point")}
             for input_name, depth in inputs:
                 for prompt_name, prompt in prompts.items():
                     row: dict[str, Any] = {
@@ -318,7 +322,6 @@ def _posed_first_cuts(
 
 def measure_posed(cases: Sequence[Case], posed: PosedViews) -> list[dict[str, Any]]:
     """Rows of the posed inputs (see the module docstring) for ``grabcut``, box and point."""
-    from graspview.perception.base import Prompts
     from graspview.perception.grabcut import GrabCutSegmenter
     from graspview.perception.view_consistency import refine_views
 
@@ -333,17 +336,10 @@ def measure_posed(cases: Sequence[Case], posed: PosedViews) -> list[dict[str, An
     for obj in sorted({c.obj for c in cases}):
         refs = {c.view: c.reference for c in cases if c.obj == obj}
         for prompt_name in ("box", "point"):
-            prompts: list[Any] = []
-            for view in posed.ids:
-                ref = refs.get(view)
-                if ref is None:
-                    prompts.append(None)
-                elif prompt_name == "box":
-                    prompts.append(Prompts(boxes=box_prompt(ref)[None]))
-                else:
-                    prompts.append(
-                        Prompts(points=point_prompt(ref)[None], point_labels=np.ones(1, np.int64))
-                    )
+            prompts: list[Any] = [
+                None if view not in refs else reference_prompt(refs[view], prompt_name)
+                for view in posed.ids
+            ]
             first_cuts: dict[int, tuple[list[Any], list[str], list[float]]] = {}
             for input_name, depths, vote in inputs:
                 if id(depths) not in first_cuts:  # rgb+mvs and posed-rgb share the first cuts
