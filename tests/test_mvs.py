@@ -148,14 +148,16 @@ def test_the_cache_keeps_each_pair_as_matched_whatever_masks_follow(monkeypatch)
     images, hints, _ = _pair(SIDE, seed=3)
     geometry = MVSGeometry(_config(verify_zncc=0.0))
     geometry.stereo(images, hints)
-    kept = [z.copy() for z in geometry._cache.values()]
-    assert kept and all(np.any(z > 0) for z in kept)
+    # keyed, not ordered: views are matched in threads, so the LRU order differs between calls
+    kept = {key: z.copy() for key, z in geometry._cache.items()}
+    assert kept and all(np.any(z > 0) for z in kept.values())
     everything_rides = lambda grey_r, *rest: np.ones(grey_r.shape, np.int32)  # noqa: E731
     monkeypatch.setattr(mvs, "_static", everything_rides)
     riding = geometry.stereo(images, hints)
     assert np.all(riding.reconstruction.depth == 0)  # this call's estimates were all zeroed
-    for z, before in zip(geometry._cache.values(), kept, strict=True):
-        np.testing.assert_array_equal(z, before)  # and the cache was not
+    assert set(geometry._cache) == set(kept)
+    for key, before in kept.items():
+        np.testing.assert_array_equal(geometry._cache[key], before)  # and the cache was not
 
 
 def test_identical_poses_have_no_baseline() -> None:
