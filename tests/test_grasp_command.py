@@ -555,25 +555,69 @@ def test_rgb_only_shelf_tissue_box_is_refused_as_wider_than_the_gripper() -> Non
     assert "wider than the gripper's 85 mm opening" in box.reason
 
 
+def _table_scene(slab_height: float) -> tuple[np.ndarray, np.ndarray]:
+    """A 40 x 40 cm table (3 mm noise) 0.5 m below the camera and an 8 x 8 cm slab on it, seen from
+    above (camera y down = gravity): its top face and sides, the target mask on the slab."""
+    rng = np.random.default_rng(1)
+    table = np.c_[rng.uniform(-0.2, 0.2, (6000, 2)), 0.5 + rng.normal(0.0, 0.001, 6000)]
+    n_top = 1500
+    top = np.c_[rng.uniform(-0.04, 0.04, (n_top, 2)), np.full(n_top, 0.5 - slab_height)]
+    z = rng.uniform(0.5 - slab_height, 0.5, 400)
+    side = np.c_[np.full(400, 0.04), rng.uniform(-0.04, 0.04, 400), z]
+    slab = np.vstack([top, side]) + rng.normal(0.0, 0.0005, (n_top + 400, 3))
+    # Camera looking down: x right, y down the table, z down to it; "up" is -z.
+    points = np.vstack([table, slab])
+    target = np.r_[np.zeros(len(table), bool), np.ones(len(slab), bool)]
+    return points, target
+
+
+@pytest.mark.parametrize(("height", "flat"), [(0.008, True), (0.03, False)])
+def test_a_target_that_barely_clears_the_support_band_is_refused_as_too_flat(
+    height: float, flat: bool
+) -> None:
+    from graspview.capture.grasp import _flatness_reason
+    from graspview.capture.result import CaptureGraspConfig
+    from graspview.capture.scene_cloud import extract_capture_target
+    from graspview.timing import StageTimer
+
+    points, target = _table_scene(height)
+    cfg = CaptureGraspConfig()
+    ex = extract_capture_target(points, target, None, cfg, StageTimer(), Path("scene.png"))
+    assert ex.support is not None and ex.height_m is not None
+    assert ex.height_m == pytest.approx(height, abs=0.002)
+    reason = _flatness_reason(ex, cfg)
+    if flat:
+        assert reason.startswith("too_flat: the target rises 8.")
+        assert "must clear 12 mm" in reason and "too flat to tell from its support" in reason
+    else:
+        assert reason == ""
+
+
+@pytest.mark.slow
+def test_rgb_only_shelf_chenille_stems_are_refused_as_too_flat_for_their_support() -> None:
+    # --geometry mvs on the ten real shelf views, from the box of the pack's outline in view 0:
+    # the support plane fitted on the scene runs through the flat pack itself (the shiny floor
+    # returns mostly mirror images below it), so the pack barely clears the plane's band. The
+    # answer is a reason, not a grasp on the sliver above the band (README, grasp path table).
+    capture = _shelf_capture()
+    stems = grasp_from_capture(capture, prompt_box=(335, 398, 503, 477), geometry="mvs")
+    assert not stems.ok
+    assert stems.reason.startswith("too_flat: the target rises")
+    assert "too flat to tell from its support" in stems.reason
+
+
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
+    raises=EmptyTargetError,
     reason="known failure (issue 21): GrabCut refuses this point prompt (its segment runs into the "
     "window's top, left and right edges: it leaks onto the floor and the dark wall past the pack; "
-    "re-checked 2026-12-22, unchanged: the refusal is view 0's own cut, which the cross-view vote "
-    "of view_consistency does not touch; re-checked with the vote in the grasp path, "
-    "--view-vote others/all, same day: unchanged), and from a box the fused stems keep too few "
-    "points above the fitted support plane (28 of 48-49 kept: 95 % of the ~16,100 fused target "
-    "points lie within 4.9 mm of it, inside its 6 mm band, with or without the vote); an earlier "
-    "check here passed on a grasp 2 cm from points of another cluster",
+    "re-checked 2026-12-22 with and without the cross-view vote: unchanged). The support plane is "
+    "fitted on the scene, not on the mask: with the outlines as every view's mask the box prompt "
+    "gets too_flat as well (README)",
 )
-def test_rgb_only_grasp_on_real_shelf_chenille_stems() -> None:
+def test_rgb_only_shelf_chenille_stems_from_a_point() -> None:
     capture = _shelf_capture()
     stems = grasp_from_capture(capture, prompt_point=(440, 440), geometry="mvs")
-    assert stems.ok, stems.reason
-    best = stems.grasps_cam[0]
-    assert best.widths[0] <= 0.085
-    t = best.translations[0]
-    u = capture.K[0, 0] * t[0] / t[2] + capture.K[0, 2]
-    v = capture.K[1, 1] * t[1] / t[2] + capture.K[1, 2]
-    assert stems.mask.mask[round(float(v)), round(float(u))]  # the grasp centre on the stems
+    assert not stems.ok
+    assert stems.reason.startswith("too_flat: the target rises")

@@ -244,6 +244,32 @@ def _width_reason(footprint: tuple[float, float], planner: Any) -> tuple[str, bo
     return "", False
 
 
+def _flatness_reason(target: ExtractedTarget, cfg: CaptureGraspConfig) -> str:
+    """Why the target is too flat to plan on (empty when it is not): its kept points rise less than
+    ``cfg.min_target_height_bands`` extraction bands above the support plane fitted on the scene.
+
+    WHY: the extraction drops the target's points within ``cfg.plane_distance`` of that plane, and
+    the planner and the collision check treat them as the support. When the target barely clears
+    the band, the plane runs through the object itself (or the object is as flat as the support's
+    noise): the planner would close on a sliver of its top while the rest of it is not even an
+    obstacle (on the real shelf's chenille stems, grasps 32-57 mm wide on an 80 mm pack).
+    """
+    if target.height_m is None or target.support is None:
+        return ""
+    band = cfg.plane_distance
+    if target.height_m >= cfg.min_target_height_bands * band:
+        return ""
+    share = 1.0 - target.above / max(1, target.masked)
+    return (
+        f"too_flat: the target rises {1000 * target.height_m:.1f} mm above the support plane "
+        f"fitted on the scene (95 % of its kept points; it must clear "
+        f"{1000 * cfg.min_target_height_bands * band:.0f} mm, {cfg.min_target_height_bands:g} "
+        f"bands of {1000 * band:.0f} mm), and {target.masked - target.above} of its "
+        f"{target.masked} points ({share:.0%}) lie within that band or below: the object is too "
+        "flat to tell from its support in this geometry (or the plane was fitted through it)"
+    )
+
+
 def _final_collision_check(
     grasps: Any,
     scene_points_cam: NDArray[np.float64],
@@ -500,14 +526,19 @@ def _plan_grasps(
     cfg: CaptureGraspConfig,
     timer: StageTimer,
 ) -> _Grasps:
-    """Grasps on the object's points (none when its footprint is wider than the gripper opens),
-    then the final collision check against the full-density scene cloud."""
+    """Grasps on the object's points (none when it is too flat to tell from its support or its
+    footprint is wider than the gripper opens), then the final collision check against the
+    full-density scene cloud."""
     from graspview.grasping.base import GraspSet, check_planner_output
 
     gravity_cam = -target.up_cam
+    flat_note = _flatness_reason(target, cfg)
     width_note, refuse = _width_reason(_footprint_m(object_points, target.up_cam), planner)
     with timer("plan"):
-        if refuse:
+        if flat_note:
+            planned = GraspSet.empty(flat_note)
+            width_note = ""  # the flat reason says why; the sliver's footprint says nothing
+        elif refuse:
             planned = GraspSet.empty(width_note)
         else:
             planned = planner.plan(

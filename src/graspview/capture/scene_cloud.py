@@ -59,13 +59,21 @@ class SceneCloud:
 @dataclass(frozen=True)
 class ExtractedTarget:
     """The target as the extraction kept it: indices into the scene cloud, the support's up
-    direction in the camera frame and its source, notes and the support plane (camera frame)."""
+    direction in the camera frame and its source, notes and the support plane (camera frame).
+
+    ``masked`` / ``above``: the target's masked points and those more than the extraction's band
+    (``CaptureGraspConfig.plane_distance``) above the support plane; ``height_m``: how far the kept
+    points rise above that plane (their 95th percentile; ``None`` without a support plane).
+    """
 
     indices: NDArray[np.int64]
     up_cam: NDArray[np.float64]
     up_source: str
     notes: tuple[str, ...]
     support: SupportPlane | None
+    masked: int = 0
+    above: int = 0
+    height_m: float | None = None
 
 
 def extract_capture_target(
@@ -133,7 +141,13 @@ def extract_capture_target(
             f"object extraction kept {kept.size} of {ex.above} target points (need "
             f"{cfg.min_object_points})",
         )
-    return ExtractedTarget(kept, up_cam / np.linalg.norm(up_cam), up_source, tuple(notes), support)
+    height = None
+    if ex.support is not None:
+        height = float(np.percentile(ex.support.signed_distance[kept], 95))
+    unit_up = up_cam / np.linalg.norm(up_cam)
+    return ExtractedTarget(
+        kept, unit_up, up_source, tuple(notes), support, ex.masked, ex.above, height
+    )
 
 
 def rgbd_cloud(capture: Capture, mask: NDArray[np.bool_], cfg: CaptureGraspConfig) -> SceneCloud:
