@@ -571,7 +571,7 @@ def _table_scene(slab_height: float) -> tuple[np.ndarray, np.ndarray]:
     return points, target
 
 
-@pytest.mark.parametrize(("height", "flat"), [(0.008, True), (0.03, False)])
+@pytest.mark.parametrize(("height", "flat"), [(0.008, True), (0.014, False), (0.03, False)])
 def test_a_target_that_barely_clears_the_support_band_is_refused_as_too_flat(
     height: float, flat: bool
 ) -> None:
@@ -587,8 +587,11 @@ def test_a_target_that_barely_clears_the_support_band_is_refused_as_too_flat(
     assert ex.height_m == pytest.approx(height, abs=0.002)
     reason = _flatness_reason(ex, cfg)
     if flat:
+        # The table's 1 mm noise gives the smallest band, 4 mm: the slab must rise 10 mm.
+        assert ex.support.band == pytest.approx(0.004)
         assert reason.startswith("too_flat: the target rises 8.")
-        assert "must clear 12 mm" in reason and "too flat to tell from its support" in reason
+        assert "6 mm cut plus the support's 4.0 mm noise band" in reason
+        assert "too flat to tell from its support" in reason
     else:
         assert reason == ""
 

@@ -245,28 +245,30 @@ def _width_reason(footprint: tuple[float, float], planner: Any) -> tuple[str, bo
 
 
 def _flatness_reason(target: ExtractedTarget, cfg: CaptureGraspConfig) -> str:
-    """Why the target is too flat to plan on (empty when it is not): its kept points rise less than
-    ``cfg.min_target_height_bands`` extraction bands above the support plane fitted on the scene.
+    """Why the target is too flat to plan on (empty when it is not): its kept points do not clear
+    the extraction's cut (``cfg.plane_distance`` above the support plane fitted on the scene) by
+    the support's own measured noise band (:func:`~graspview.hardware.gripper.support_band`: 2.5
+    robust sigmas of the scene's heights within 2 cm of the plane, 4-8 mm).
 
-    WHY: the extraction drops the target's points within ``cfg.plane_distance`` of that plane, and
-    the planner and the collision check treat them as the support. When the target barely clears
-    the band, the plane runs through the object itself (or the object is as flat as the support's
-    noise): the planner would close on a sliver of its top while the rest of it is not even an
-    obstacle (on the real shelf's chenille stems, grasps 32-57 mm wide on an 80 mm pack).
+    WHY: the extraction drops the target's points below the cut, and the planner and the collision
+    check treat them as the support. When what is left is thinner than the support's noise, the
+    plane runs through the object itself (or the object is as flat as that noise): the planner
+    would close on a sliver of its top while the rest of it is not even an obstacle (on the real
+    shelf's chenille stems, RGB-D grasps 32-57 mm wide on an 80 mm pack).
     """
     if target.height_m is None or target.support is None:
         return ""
-    band = cfg.plane_distance
-    if target.height_m >= cfg.min_target_height_bands * band:
+    cut, noise = cfg.plane_distance, target.support.band
+    if target.height_m >= cut + noise:
         return ""
     share = 1.0 - target.above / max(1, target.masked)
     return (
         f"too_flat: the target rises {1000 * target.height_m:.1f} mm above the support plane "
-        f"fitted on the scene (95 % of its kept points; it must clear "
-        f"{1000 * cfg.min_target_height_bands * band:.0f} mm, {cfg.min_target_height_bands:g} "
-        f"bands of {1000 * band:.0f} mm), and {target.masked - target.above} of its "
-        f"{target.masked} points ({share:.0%}) lie within that band or below: the object is too "
-        "flat to tell from its support in this geometry (or the plane was fitted through it)"
+        f"fitted on the scene (95 % of its kept points), less than the {1000 * cut:.0f} mm cut "
+        f"plus the support's {1000 * noise:.1f} mm noise band, and {target.masked - target.above} "
+        f"of its {target.masked} points ({share:.0%}) lie within {1000 * cut:.0f} mm of the plane "
+        "or below it: the object is too flat to tell from its support in this geometry (or the "
+        "plane was fitted through it)"
     )
 
 

@@ -59,10 +59,9 @@ class ReconstructionError(CaptureInputError):
 class CaptureGraspConfig:
     """Tuning of :func:`~graspview.capture.grasp.grasp_from_capture` (metres).
 
-    ``plane_*``: the support-plane fit on the scene cloud (``plane_distance`` also the band of it
-    the target's points must clear); ``min_target_height_bands``: how many such bands the kept
-    target must rise above the plane to be planned on; ``min_object_points``: fewest target
-    points to plan on; ``fusion`` / ``fusion_refine``: how posed RGB views become one cloud (as
+    ``plane_*``: the support-plane fit on the scene cloud (``plane_distance`` also the cut above it
+    that the target's points must clear); ``min_object_points``: fewest target points to plan on;
+    ``fusion`` / ``fusion_refine``: how posed RGB views become one cloud (as
     :class:`graspview.pipeline.PipelineConfig`: ``kinematic`` places each view with its given pose,
     ``model`` with the model's own); ``min_relative_confidence``: as the pipeline's;
     ``collision_sweep_m``: approach length re-checked against the full scene cloud;
@@ -80,11 +79,6 @@ class CaptureGraspConfig:
     """
 
     plane_distance: float = 0.006
-    # The kept target must rise this many plane_distance bands above the support plane: less, and
-    # what is left above the band is a sliver of the object's top within the support's own noise
-    # (the real shelf's chenille stems: 6.8 mm against the 6 mm band, the plane fitted through the
-    # pack itself; the graspnet banana rises 18 mm), and a grasp planned on it is a guess.
-    min_target_height_bands: float = 2.0
     plane_iterations: int = 400
     plane_max_tilt_deg: float = 75.0  # without a pose: the table's tilt from the optical axis
     plane_min_inlier_fraction: float = 0.1
