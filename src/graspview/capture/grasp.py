@@ -253,8 +253,9 @@ def _flatness_reason(target: ExtractedTarget, cfg: CaptureGraspConfig) -> str:
     WHY: the extraction drops the target's points below the cut, and the planner and the collision
     check treat them as the support. When what is left is thinner than the support's noise, the
     plane runs through the object itself (or the object is as flat as that noise): the planner
-    would close on a sliver of its top while the rest of it is not even an obstacle (on the real
-    shelf's chenille stems, RGB-D grasps 32-57 mm wide on an 80 mm pack).
+    would close on a sliver of its top while the rest of it is not even an obstacle (the real
+    shelf's chenille stems, about 80 mm wide: with the sensor's depth, grasps 42-47 mm wide planned
+    on 6-27 % of the pack's points; with ``mvs``, 1.5 % of them were left).
     """
     if target.height_m is None or target.support is None:
         return ""
