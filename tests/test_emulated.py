@@ -181,6 +181,32 @@ def test_transparent_object_modes() -> None:
     assert (through.depth[0][bottle] > clean[bottle] * 1.05).mean() > 0.9
 
 
+def test_transparent_error_is_a_surface_not_per_pixel_noise() -> None:
+    """The default transparent error varies over a patch (VGGT's DPT head), so neighbouring
+    pixels of the transparent object agree; ``transparent_correlation_px=0`` draws it per pixel."""
+    images, hints = two_views()
+    base = dict(rotation_sigma_deg=0, translation_direction_sigma_deg=0, translation_length_rel=0,
+                depth_smooth_rel=0, depth_pixel_rel=0, edge_band_px=0)  # fmt: skip
+    clean = EmulatedGeometry(EmulationNoise.none()).emulate(images, hints).reconstruction.depth[0]
+    bottle = vggt_grid_sampling(HW, K).nearest(hints.truth[0].segmentation) == 0
+    both = bottle[:, 1:] & bottle[:, :-1]
+
+    def relative_error(correlation_px: int) -> np.ndarray:
+        noise = EmulationNoise(**base, transparent_correlation_px=correlation_px)
+        geometry = EmulatedGeometry(noise, seed=3, transparent_names={"bottle_0"})
+        return geometry.emulate(images, hints).reconstruction.depth[0] / clean - 1
+
+    for correlation_px, sigma_lo, step_hi in ((14, 0.012, 0.15), (0, 0.025, 10.0)):
+        rel = relative_error(correlation_px)
+        step = np.abs(np.diff(rel, axis=1))[both]
+        assert rel[bottle].std() > sigma_lo  # the same 3 % size either way
+        assert np.median(step) < step_hi * rel[bottle].std()
+    white_steps = np.abs(np.diff(relative_error(0), axis=1))[both]
+    assert np.median(white_steps) > 0.5 * 0.03  # independent draws: neighbours differ by ~sigma
+    with pytest.raises(ValueError, match="transparent_correlation_px"):
+        EmulationNoise(transparent_correlation_px=-1)
+
+
 def test_bad_inputs_raise_clear_errors() -> None:
     images, hints = two_views()
     geometry = EmulatedGeometry()

@@ -15,7 +15,8 @@ real model, on a CPU and with no weights:
 - depth errors: a smooth relative error field plus per-pixel noise;
 - smoothing at depth discontinuities, which makes "flying pixels" between foreground and
   background (a regression head interpolates across edges), with lower confidence there;
-- a configurable treatment of transparent objects (see :class:`TransparentMode`).
+- a configurable treatment of transparent objects (see :class:`TransparentMode`); by default a
+  misjudged surface: a 3 % error field that varies over one 14-pixel patch, drawn per view.
 
 Default error sizes and where they come from
 --------------------------------------------
@@ -73,8 +74,9 @@ class TransparentMode(str, enum.Enum):
     """How the emulated model treats transparent objects (ObjectInfo.transparent).
 
     ``SURFACE`` (default, ASSUMPTION): like VGGT on glass in practice, the learned model recovers
-    the outer surface from RGB cues (outline, highlights, refraction), with extra depth noise
-    (``EmulationNoise.transparent_depth_rel``) and low confidence. ``SEE_THROUGH``: the model
+    the outer surface from RGB cues (outline, highlights, refraction), with an extra depth error
+    (``EmulationNoise.transparent_depth_rel``, varying over ``transparent_correlation_px``) and
+    low confidence. ``SEE_THROUGH``: the model
     reports the surface behind the object, approximated by filling the object's pixels with the
     depth of the nearest non-transparent pixel (a pessimistic case). ``EXACT``: no special
     treatment (the simulator's depth of the surface, with the ordinary noise).
@@ -99,6 +101,8 @@ class EmulationNoise:
     edge_band_px: int = 2
     transparent_depth_rel: float = 0.03
     transparent_mode: TransparentMode = TransparentMode.SURFACE
+    # The transparent error varies over this many grid pixels (0: independently per pixel).
+    transparent_correlation_px: int = VGGT_PATCH
 
     def __post_init__(self) -> None:
         for name in (
@@ -115,12 +119,14 @@ class EmulationNoise:
                 raise ValueError(f"EmulationNoise.{name} must be finite and >= 0, got {value}")
         if self.edge_band_px < 0 or self.depth_smooth_cells < 1:
             raise ValueError("EmulationNoise.edge_band_px must be >= 0, depth_smooth_cells >= 1")
+        if self.transparent_correlation_px < 0:
+            raise ValueError("EmulationNoise.transparent_correlation_px must be >= 0")
         object.__setattr__(self, "transparent_mode", TransparentMode(self.transparent_mode))
 
     @classmethod
     def none(cls) -> EmulationNoise:
         """No errors at all: the truth at the model grid, in VGGT's normalised units."""
-        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 4, 0.0, 0, 0.0, TransparentMode.EXACT)
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 4, 0.0, 0, 0.0, TransparentMode.EXACT, VGGT_PATCH)
 
 
 @dataclass(frozen=True)
@@ -457,14 +463,31 @@ class EmulatedGeometry:
         field = _smooth_field(rng, z.shape, noise.depth_smooth_cells, noise.depth_smooth_rel)
         rel = field + rng.normal(0.0, noise.depth_pixel_rel, size=z.shape)
         if noise.transparent_mode is TransparentMode.SURFACE and transparent.any():
-            rel = rel + np.where(
-                transparent, rng.normal(0.0, noise.transparent_depth_rel, size=z.shape), 0.0
-            )
+            rel = rel + np.where(transparent, self._transparent_error(rng, z.shape), 0.0)
         if noise.transparent_mode is not TransparentMode.EXACT:
             conf = np.where(transparent, np.minimum(conf, 0.4 * CONF_CLEAN), conf)
         z = z * np.clip(1.0 + rel, 0.5, 1.5)
         conf = np.where(valid, conf, CONF_MIN)
         return z, conf
+
+    def _transparent_error(
+        self, rng: np.random.Generator, hw: tuple[int, int]
+    ) -> NDArray[np.float64]:
+        """The relative depth error on transparent pixels: a field of ``transparent_depth_rel``
+        sigma that varies over ``transparent_correlation_px`` (0: white, one draw per pixel).
+
+        WHY a field: VGGT's depth comes from a DPT head that upsamples 14-pixel patch tokens, so
+        its errors are smooth within a patch; a surface it misjudges is misjudged as a surface.
+        Independent draws of 3 % per pixel (13 mm at 0.45 m, neighbour to neighbour) gave the
+        bottle a 4 cm thick shell of points with random normals, which no regression head makes;
+        in clearing runs its own halo and the halo's completion blocked every grasp (issue 19).
+        """
+        sigma = self.noise.transparent_depth_rel
+        step = self.noise.transparent_correlation_px
+        if step <= 1:
+            return rng.normal(0.0, sigma, size=hw)
+        cells = max(1, round(max(hw) / step))
+        return _smooth_field(rng, hw, cells, sigma)
 
 
 @dataclass(frozen=True)
