@@ -1,6 +1,7 @@
-"""numba kernel of the ``mvs`` backend: the forward-backward geometric check between two views.
+"""numba kernels of the ``mvs`` backend: the forward-backward geometric check between two views
+and the two-sided support of a flat region's fill.
 
-A per-pixel loop with early exits (a pixel behind a camera, outside the other image) that numpy
+Per-pixel loops with early exits (a pixel behind a camera, outside the other image) that numpy
 would express as several full passes with large temporaries. Compiled with ``cache=True`` and
 ``parallel=True`` over image rows.
 """
@@ -91,4 +92,53 @@ def consistency(
             err = np.sqrt((ur - j) ** 2 + (vr - i) ** 2)
             if err <= tol_px and abs(zr - z) <= tol_rel * z:
                 out[i, j] = True
+    return out
+
+
+@numba.njit(cache=True, parallel=True, nogil=True)
+def fill_supported(
+    depth: NDArray[np.float32],
+    textured: NDArray[np.bool_],
+    max_range: int,
+    tol_rel: float,
+) -> NDArray[np.bool_]:
+    """For every pixel with depth but no texture, whether some line through it (its row, its
+    column or a diagonal) meets textured pixels with depth on both sides within ``max_range``
+    pixels whose depths, interpolated to it (linear in inverse depth, exact on a plane), agree
+    with its own within ``tol_rel``. False for textured pixels and pixels without depth.
+
+    Hand-written: the nearest textured pixel along a line, on each side, is a walk with an early
+    exit that has no vectorised OpenCV or scipy equivalent."""
+    H, W = depth.shape
+    out = np.zeros((H, W), dtype=np.bool_)
+    for y in numba.prange(H):
+        for x in range(W):
+            z = depth[y, x]
+            if z <= 0 or textured[y, x]:
+                continue
+            for k in range(4):
+                dy = 0 if k == 0 else 1
+                dx = 1 if k == 0 or k == 2 else (0 if k == 1 else -1)
+                inv_end = np.zeros(2)
+                steps = np.zeros(2)
+                found = 0
+                for side in range(2):
+                    sy = dy if side == 0 else -dy
+                    sx = dx if side == 0 else -dx
+                    for t in range(1, max_range + 1):
+                        yy = y + sy * t
+                        xx = x + sx * t
+                        if yy < 0 or yy >= H or xx < 0 or xx >= W:
+                            break
+                        if textured[yy, xx] and depth[yy, xx] > 0:
+                            inv_end[side] = 1.0 / depth[yy, xx]
+                            steps[side] = t
+                            found += 1
+                            break
+                if found < 2:
+                    continue
+                inv = (inv_end[0] * steps[1] + inv_end[1] * steps[0]) / (steps[0] + steps[1])
+                if abs(1.0 / inv - z) <= tol_rel * z:
+                    out[y, x] = True
+                    break
     return out

@@ -29,9 +29,12 @@ sensor noise differ between views. So, for a set of views:
    ``consistency_px`` pixels and ``consistency_rel`` relative depth) adds a confirmation; a pixel
    needs ``min_confirmations`` (agreeing pairs plus agreeing neighbours);
 5. pixels more than ``max_fill_px`` from any texture (a flat region too large for its edges to
-   constrain), content that matches at the same pixel in every neighbour (fixed to the camera,
-   like the gripper's fingers in a wrist view), pixels beside a depth jump (``edge_band_px``:
-   windows spanning two surfaces) and small isolated patches (``speckle_max_px``) are dropped.
+   constrain), flat pixels whose depth no line through them interpolates between textured
+   pixels on both sides (``fill_support_px``: a fill carried from one side only, like an
+   object's depth spread into the empty, uniform background beside it), content that matches
+   at the same pixel in every neighbour (fixed to the camera, like the gripper's fingers in a
+   wrist view), pixels beside a depth jump (``edge_band_px``: windows spanning two surfaces) and
+   small isolated patches (``speckle_max_px``) are dropped.
 
 Confidence per pixel is in [0, 1]: the number of confirmations over ``min_confirmations + 1``,
 capped at 1; it is 0, and depth and points are 0, wherever a step above rejects the pixel. A pixel
@@ -131,7 +134,11 @@ class MVSConfig:
     pixel, uniqueness ratio (%), speckle window and aggregation (``hh``: 8 directions; ``sgbm``:
     5; ``hh4``: 4; ``3way``: OpenCV's fastest). window /
     min_texture_std: a pixel is textured when its window's standard deviation reaches this;
-    max_fill_px: how far aggregation may carry depth from textured pixels. static_zncc: a window
+    max_fill_px: how far aggregation may carry depth from textured pixels. fill_support_px /
+    fill_texture_window: a pixel without texture over ``fill_texture_window`` square keeps its
+    depth only when, along a row, a column or a diagonal through it, the nearest textured pixels
+    with depth on both sides (each within ``fill_support_px``) interpolate it within
+    ``consistency_rel`` (0 turns the test off). static_zncc: a window
     that matches its neighbour's at the same pixel this well is fixed to the camera.
     consistency_px / consistency_rel: agreement between pairs and the forward-backward check's
     tolerances (reprojection in pixels, depth relative); min_confirmations: pairs or neighbour
@@ -171,6 +178,8 @@ class MVSConfig:
     window: int = 7
     min_texture_std: float = 1.0
     max_fill_px: int = 40
+    fill_support_px: int = 80
+    fill_texture_window: int = 3
     static_zncc: float = 0.9
     consistency_px: float = 1.0
     consistency_rel: float = 0.03
@@ -211,8 +220,15 @@ class MVSConfig:
             raise ValueError("need max_disparities >= 16 and 0 < max_tilt_deg < 90")
         if not 0.0 < self.static_zncc <= 1.0 or self.min_confirmations < 1:
             raise ValueError("need 0 < static_zncc <= 1 and min_confirmations >= 1")
-        if self.max_fill_px < 0:
-            raise ValueError(f"max_fill_px must be >= 0, got {self.max_fill_px}")
+        if self.max_fill_px < 0 or self.fill_support_px < 0:
+            raise ValueError(
+                f"max_fill_px and fill_support_px must be >= 0, got {self.max_fill_px}, "
+                f"{self.fill_support_px}"
+            )
+        if self.fill_texture_window < 3 or self.fill_texture_window % 2 == 0:
+            raise ValueError(
+                f"fill_texture_window must be odd and >= 3, got {self.fill_texture_window}"
+            )
         if self.match_threads < 1:
             raise ValueError(f"match_threads must be >= 1, got {self.match_threads}")
 
@@ -293,6 +309,13 @@ def _grey(image: NDArray[np.uint8], grid_hw: tuple[int, int]) -> NDArray[np.floa
         size = (grid_hw[1], grid_hw[0])
         grey = np.asarray(cv2.resize(grey, size, interpolation=cv2.INTER_AREA), dtype=np.float32)
     return grey
+
+
+def _weak_texture(grey: NDArray[np.float32], window: int, std: float) -> NDArray[np.bool_]:
+    """Pixels whose ``window``-square grey-level standard deviation is below ``std``."""
+    mean = _box(grey, window)
+    var = np.maximum(_box(grey * grey, window) - mean * mean, 0.0)
+    return np.asarray(var < std * std)
 
 
 def _box(image: NDArray[Any], window: int) -> NDArray[np.float32]:
@@ -565,7 +588,7 @@ class MVSGeometry:
         cameras = self._cameras(images, frames, K_in, T_given, depth_range)
         views = self._match_views(frames, cameras, depth_range)
         depth, support = self._fuse_views(views, frames.grid_hw)
-        depth, confidence = self._confirm(depth, support, views, cameras)
+        depth, confidence = self._confirm(depth, support, views, cameras, frames.grey)
         reports = self._reports(views, confidence)
         reconstruction = _model_frame(depth, confidence, cameras, frames)
         return MVSResult(reconstruction, reports, time.perf_counter() - t0, cameras.refinement)
@@ -778,9 +801,10 @@ class MVSGeometry:
         support: NDArray[np.int32],
         views: Sequence[_ViewMatch],
         cameras: _Cameras,
+        grey: Sequence[NDArray[np.float32]],
     ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """Depth and confidence that pass the forward-backward geometric check against every
-        neighbour with depth, less edge bands and speckles."""
+        neighbour with depth, less one-sided fills, edge bands and speckles."""
         from graspview.perception import _mvs_kernels as kernels
 
         cfg = self.config
@@ -800,6 +824,10 @@ class MVSGeometry:
         confidence = np.where(
             confirmed, np.minimum(1.0, support / (cfg.min_confirmations + 1.0)), 0.0
         ).astype(np.float32)
+        if cfg.fill_support_px > 0:
+            for r in range(S):
+                if views[r].failure is None:
+                    confidence[r][self._one_sided_fill(depth[r], confidence[r] > 0, grey[r])] = 0
         if cfg.edge_band_px > 0:
             for r in range(S):
                 band = _edge_band(depth[r], confidence[r] > 0, cfg.edge_jump_rel, cfg.edge_band_px)
@@ -811,6 +839,29 @@ class MVSGeometry:
                 confidence[r][speckles] = 0.0
         depth = np.where(confidence > 0, depth, 0.0).astype(np.float32)
         return depth, confidence
+
+    def _one_sided_fill(
+        self, depth: NDArray[np.float32], valid: NDArray[np.bool_], grey: NDArray[np.float32]
+    ) -> NDArray[np.bool_]:
+        """Valid pixels without texture whose depth no two textured pixels across them support.
+
+        Aggregation carries depth into a flat region from its textured edges. Where the region
+        lies between textured pixels of one surface (a box's plain face between its edges and
+        print), the depth they give, interpolated across, is the region's; where it has texture on
+        one side only (the empty, uniform background beside an object, seen in both views alike,
+        so the geometric check keeps it), the fill is that side's depth carried into nothing: a
+        phantom surface floating beside the object, where a gripper's fingers must pass. The test
+        uses a small window (``fill_texture_window``), since a window straddling the object's
+        silhouette would count the background beside it as textured."""
+        from graspview.perception import _mvs_kernels as kernels
+
+        cfg = self.config
+        textured = ~_weak_texture(grey, cfg.fill_texture_window, cfg.min_texture_std)
+        supported = kernels.fill_supported(
+            np.where(valid, depth, 0.0).astype(np.float32), np.ascontiguousarray(textured),
+            int(cfg.fill_support_px), float(cfg.consistency_rel),
+        )  # fmt: skip
+        return np.asarray(valid & ~textured & ~supported)
 
     def _reports(
         self, views: Sequence[_ViewMatch], confidence: NDArray[np.float32]
