@@ -305,6 +305,64 @@ def test_consistency_kernel_exact() -> None:
     assert not wrong.any()
 
 
+def test_fill_support_kernel() -> None:
+    from graspview.perception import _mvs_kernels as kernels
+
+    _, z = render_plane(np.eye(4))
+    z = z.astype(np.float32)
+    textured = np.zeros((H, W), bool)
+    textured[:, :40] = textured[:, 120:] = True
+    middle = (slice(None), slice(40, 120))
+    # The plane between two textured bands: interpolation in inverse depth is exact on a plane.
+    assert kernels.fill_supported(z, textured, 80, 0.005)[middle].all()
+    # The same depths, 10 % too far: no line through them supports them.
+    wrong = z.copy()
+    wrong[middle] *= 1.1
+    assert not kernels.fill_supported(wrong, textured, 80, 0.03)[middle].any()
+    # Texture on one side only (nothing beyond the flat region has depth): a one-sided fill.
+    one_sided = z.copy()
+    one_sided[:, 120:] = 0.0
+    assert not kernels.fill_supported(one_sided, textured, 80, 0.03)[middle].any()
+    # The far band beyond the search range: unsupported as well.
+    assert not kernels.fill_supported(z, textured, 30, 0.03)[:, 72:88].any()
+    # Textured pixels and pixels without depth are never reported as supported fills.
+    assert not kernels.fill_supported(z, textured, 80, 0.03)[textured].any()
+
+
+def test_an_object_s_depth_does_not_spread_into_the_empty_background() -> None:
+    """A textured square in front of nothing (a uniform black background without depth, as beyond
+    a table's edge): the pair's aggregation carries the square's depth into the black around it
+    in both views alike, and only the two-sided fill support drops it."""
+    images, hints, z_true = _pair(SIDE)
+    v, u = np.mgrid[0:H, 0:W]
+    black = []
+    for image, T in zip(images, hints.T_base_cam):
+        R, t = T[:3, :3], T[:3, 3]
+        rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones((H, W))], -1)
+        rays = rays @ R.T
+        s = (PLANE_C - PLANE_N @ t) / (rays @ PLANE_N)
+        xy = (t + s[..., None] * rays)[..., :2]
+        outside = (np.abs(xy[..., 0]) > 0.06) | (np.abs(xy[..., 1]) > 0.06)
+        black.append(outside)
+        image[outside] = 0
+    from scipy.ndimage import distance_transform_edt
+
+    beyond = distance_transform_edt(black[0]) > 4  # 4 px clear of the square's edge
+    on_square = distance_transform_edt(~black[0]) > 4
+    for support, phantom_allowed in ((0, None), (80, 0.0)):
+        result = MVSGeometry(_config(fill_support_px=support), cache_size=0).stereo(images, hints)
+        confident = result.reconstruction.confidence[0] > 0
+        phantom = float(confident[beyond].mean())
+        if phantom_allowed is None:
+            assert phantom > 0.01  # without the test the black beside the square gets depth
+        else:
+            assert phantom <= phantom_allowed
+            assert confident[on_square].mean() > 0.8  # the square itself keeps its depth
+            z = result.reconstruction.depth[0]
+            rel = np.abs(z[confident] - z_true[confident]) / z_true[confident]
+            assert np.median(rel) < 0.01
+
+
 def test_registered_backend() -> None:
     from graspview import registry
 
