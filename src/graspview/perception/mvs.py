@@ -824,14 +824,14 @@ class MVSGeometry:
         confidence = np.where(
             confirmed, np.minimum(1.0, support / (cfg.min_confirmations + 1.0)), 0.0
         ).astype(np.float32)
-        if cfg.fill_support_px > 0:
-            for r in range(S):
-                if views[r].failure is None:
-                    confidence[r][self._one_sided_fill(depth[r], confidence[r] > 0, grey[r])] = 0
         if cfg.edge_band_px > 0:
             for r in range(S):
                 band = _edge_band(depth[r], confidence[r] > 0, cfg.edge_jump_rel, cfg.edge_band_px)
                 confidence[r][band] = 0.0
+        if cfg.fill_support_px > 0:
+            for r in range(S):
+                if views[r].failure is None:
+                    confidence[r][self._one_sided_fill(depth[r], confidence[r] > 0, grey[r])] = 0
         if cfg.speckle_max_px > 0:
             for r in range(S):
                 speckles = _speckles(depth[r], confidence[r] > 0, cfg.speckle_max_px,
