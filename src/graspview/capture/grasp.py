@@ -246,16 +246,17 @@ def _width_reason(footprint: tuple[float, float], planner: Any) -> tuple[str, bo
 
 def _flatness_reason(target: ExtractedTarget, cfg: CaptureGraspConfig) -> str:
     """Why the target is too flat to plan on (empty when it is not): its kept points do not clear
-    the extraction's cut (``cfg.plane_distance`` above the support plane fitted on the scene) by
-    the support's own measured noise band (:func:`~graspview.hardware.gripper.support_band`: 2.5
-    robust sigmas of the scene's heights within 2 cm of the plane, 4-8 mm).
+    the extraction's cut (``cfg.plane_distance`` above the support plane) by the support's own
+    measured noise band (:func:`~graspview.hardware.gripper.support_band`: 2.5 robust sigmas of
+    the scene's heights within 2 cm of the plane, 4-8 mm; 0 for a support implied at the target's
+    lowest point, of which nothing was measured).
 
     WHY: the extraction drops the target's points below the cut, and the planner and the collision
     check treat them as the support. When what is left is thinner than the support's noise, the
-    plane runs through the object itself (or the object is as flat as that noise): the planner
-    would close on a sliver of its top while the rest of it is not even an obstacle (the real
-    shelf's chenille stems, about 80 mm wide: with the sensor's depth, grasps 42-47 mm wide planned
-    on 6-27 % of the pack's points; with ``mvs``, 1.5 % of them were left).
+    object is as flat as that noise: the planner would close on a sliver of its top while the
+    rest of it is not even an obstacle. (The real shelf's chenille stems got such slivers from a
+    plane fitted through the pack itself; the plane is now fitted again without the target's points
+    where they are most of it, ``CaptureGraspConfig.support_refit_without_target``.)
     """
     if target.height_m is None or target.support is None:
         return ""
@@ -263,13 +264,18 @@ def _flatness_reason(target: ExtractedTarget, cfg: CaptureGraspConfig) -> str:
     if target.height_m >= cut + noise:
         return ""
     share = 1.0 - target.above / max(1, target.masked)
+    plane = (
+        "support plane fitted on the scene"
+        if target.support_source == "fitted"
+        else "lowest of its points (no support was measured)"
+    )
+    dropped = target.masked - target.above
     return (
-        f"too_flat: the target rises {1000 * target.height_m:.1f} mm above the support plane "
-        f"fitted on the scene (95 % of its kept points), less than the {1000 * cut:.0f} mm cut "
-        f"plus the support's {1000 * noise:.1f} mm noise band, and {target.masked - target.above} "
-        f"of its {target.masked} points ({share:.0%}) lie within {1000 * cut:.0f} mm of the plane "
-        "or below it: the object is too flat to tell from its support in this geometry (or the "
-        "plane was fitted through it)"
+        f"too_flat: the target rises {1000 * target.height_m:.1f} mm above the {plane} (95 % of "
+        f"its kept points), less than the {1000 * cut:.0f} mm cut plus the support's "
+        f"{1000 * noise:.1f} mm noise band, and {dropped} of its {target.masked} points "
+        f"({share:.0%}) lie within {1000 * cut:.0f} mm of the plane or below it: the object is "
+        "too flat to tell from its support in this geometry"
     )
 
 
@@ -367,8 +373,9 @@ def grasp_from_capture(
     object_points = cloud.points_cam[target.indices]
     # 4. Grasps.
     grasps = _plan_grasps(
-        object_points, cloud.points_cam, target, built.planner, backends["planner"], cfg, timer
-    )
+        object_points, cloud.points_cam, target, built.planner, backends["planner"], cfg, timer,
+        view=(capture.depth, capture.K, mask.mask) if mode == "rgbd" else None,
+    )  # fmt: skip
     grasps_base = None
     if T_base_cam0 is not None:
         grasps_base = grasps.grasps_cam.transformed(T_base_cam0, frame="base")
@@ -518,6 +525,7 @@ class _Grasps:
     colliding: NDArray[np.bool_]
     grasps_cam: Any
     reason: str
+    unverified: int = 0  # not colliding, but removed by the single-view checks
 
 
 def _plan_grasps(
@@ -528,15 +536,21 @@ def _plan_grasps(
     label: str,
     cfg: CaptureGraspConfig,
     timer: StageTimer,
+    *,
+    view: tuple[Any, NDArray[np.float64], NDArray[np.bool_]] | None = None,
 ) -> _Grasps:
     """Grasps on the object's points (none when it is too flat to tell from its support or its
-    footprint is wider than the gripper opens), then the final collision check against the
-    full-density scene cloud."""
+    footprint, measured on all of its points that pass the outlier tests, is wider than the
+    gripper opens), then the final collision check against the full-density scene cloud and, on
+    one depth view (``view``: its depth image, intrinsics and target mask), the checks that a
+    grasp neither pinches the one face that view sees nor closes on a side of the object it did
+    not see end (:mod:`graspview.capture.grasp_checks`)."""
     from graspview.grasping.base import GraspSet, check_planner_output
 
     gravity_cam = -target.up_cam
     flat_note = _flatness_reason(target, cfg)
-    width_note, refuse = _width_reason(_footprint_m(object_points, target.up_cam), planner)
+    whole = object_points if target.whole is None else scene[target.whole]
+    width_note, refuse = _width_reason(_footprint_m(whole, target.up_cam), planner)
     with timer("plan"):
         if flat_note:
             planned = GraspSet.empty(flat_note)
@@ -554,12 +568,13 @@ def _plan_grasps(
     check_planner_output(planned, label)
     with timer("collision"):
         colliding = _final_collision_check(planned, scene, cfg, target.support)
-    grasps_cam = planned[~colliding] if len(planned) else planned
-    if len(planned) and not np.any(~colliding):
-        grasps_cam = GraspSet.empty(
-            f"all {len(planned)} planned grasps collide with the full-density scene cloud or "
-            "reach under the support"
-        )
+        unverified = _Unverified.none(len(planned))
+        if view is not None and len(planned):
+            unverified = _unverified(planned, object_points, planner, view)
+    kept = ~(colliding | unverified.one_sided | unverified.unseen)
+    grasps_cam = planned[kept] if len(planned) else planned
+    if len(planned) and not np.any(kept):
+        grasps_cam = GraspSet.empty(_all_removed_reason(len(planned), colliding, unverified))
     reason = ""
     if len(grasps_cam) == 0:
         reason = grasps_cam.reason or planned.reason or "the planner found no grasp"
@@ -567,7 +582,75 @@ def _plan_grasps(
             reason = f"{width_note}: {reason}"
     else:
         grasps_cam = grasps_cam.sorted()
-    return _Grasps(planned, colliding, grasps_cam, reason)
+    n_unverified = int((~colliding & (unverified.one_sided | unverified.unseen)).sum())
+    return _Grasps(planned, colliding, grasps_cam, reason, n_unverified)
+
+
+@dataclass(frozen=True)
+class _Unverified:
+    """Planned grasps one depth view cannot vouch for: their far pad on the back of the seen face
+    (``one_sided``), or a contact side the view did not see end (``unseen``, of which ``hidden``
+    lay behind a nearer surface, ``outside`` outside the image and ``on_target`` on the target's
+    mask without depth)."""
+
+    one_sided: NDArray[np.bool_]
+    unseen: NDArray[np.bool_]
+    hidden: int = 0
+    outside: int = 0
+    on_target: int = 0
+
+    @classmethod
+    def none(cls, n: int) -> _Unverified:
+        return cls(np.zeros(n, bool), np.zeros(n, bool))
+
+
+def _unverified(
+    planned: Any,
+    object_points: NDArray[np.float64],
+    planner: Any,
+    view: tuple[Any, NDArray[np.float64], NDArray[np.bool_]],
+) -> _Unverified:
+    """Both single-view checks of :mod:`graspview.capture.grasp_checks` on the planner's gripper."""
+    from graspview.capture.grasp_checks import one_sided_grasps, unseen_sides
+    from graspview.hardware.gripper import ROBOTIQ_2F85
+
+    geometry = getattr(planner, "geometry", None) or ROBOTIQ_2F85
+    one_sided = one_sided_grasps(planned, object_points, geometry).mask
+    sides = unseen_sides(planned, object_points, view[0], view[1], geometry, target_mask=view[2])
+    return _Unverified(
+        one_sided, sides.mask & ~one_sided, sides.occluded, sides.outside, sides.on_target
+    )
+
+
+def _all_removed_reason(
+    n_planned: int, colliding: NDArray[np.bool_], unverified: _Unverified
+) -> str:
+    """Why none of ``n_planned`` grasps is left after the final checks, the most telling first."""
+    n_one, n_unseen = int(unverified.one_sided.sum()), int(unverified.unseen.sum())
+    parts = []
+    if n_one:
+        parts.append(
+            f"one_sided: {n_one} of the {n_planned} planned grasps would close their far pad on "
+            "the back of the face this depth view sees (the far contact's measured surface faces "
+            "the near pad), so the object's depth there is unmeasured and the far pad may be "
+            "inside it"
+        )
+    if n_unseen:
+        parts.append(
+            f"unseen_side: {n_unseen} close on a side of the object this view did not see end "
+            f"({unverified.hidden} behind a nearer surface, {unverified.outside} outside the "
+            f"image, {unverified.on_target} on the target's mask where the view has no depth): "
+            "the object may go on under the pad"
+        )
+    n_hit = int((colliding & ~unverified.one_sided & ~unverified.unseen).sum())
+    if n_hit or not parts:
+        parts.append(
+            f"{n_hit} collide with the full-density scene cloud or reach under the support"
+            if parts
+            else f"all {n_planned} planned grasps collide with the full-density scene cloud or "
+            "reach under the support"
+        )
+    return "; ".join(parts)
 
 
 def _result(
@@ -605,6 +688,7 @@ def _result(
         reason=grasps.reason,
         n_planned=len(grasps.planned),
         n_colliding=int(grasps.colliding.sum()),
+        n_unverified=grasps.unverified,
         scale=cloud.scale,
         scale_source=cloud.scale_source,
         backends=backends,
@@ -666,6 +750,7 @@ def grasps_json(result: CaptureGraspResult) -> dict[str, Any]:
         "reason": result.reason,
         "n_planned": result.n_planned,
         "n_removed_by_collision_check": result.n_colliding,
+        "n_removed_by_view_checks": result.n_unverified,
         "up_cam": np.round(result.up_cam, 6).tolist(),
         "up_source": result.up_source,
         "scale_m_per_unit": result.scale,

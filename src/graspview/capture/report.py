@@ -199,8 +199,9 @@ def _summary_section(result: CaptureGraspResult) -> str:
     if result.scale_residual_m is not None:
         scale += f", camera-motion residual {fmt(result.scale_residual_m * 100)} cm RMS"
     rows.append(("metric scale", scale))
-    rows.append(("grasps", f"{result.n_planned} planned, {result.n_colliding} removed by the "
-                 f"full-density collision check, {len(result.grasps_cam)} kept"))  # fmt: skip
+    unverified = f", {result.n_unverified} by the single-view checks" if result.n_unverified else ""
+    removed = f"{result.n_colliding} removed by the full-density collision check{unverified}"
+    rows.append(("grasps", f"{result.n_planned} planned, {removed}, {len(result.grasps_cam)} kept"))
     if not result.ok:
         rows.append(("reason", escape(result.reason)))
     parts = ['<section id="summary"><h2>Summary</h2>' + _rows(rows)]

@@ -82,6 +82,10 @@ class CaptureGraspConfig:
     plane_iterations: int = 400
     plane_max_tilt_deg: float = 75.0  # without a pose: the table's tilt from the optical axis
     plane_min_inlier_fraction: float = 0.1
+    # Where the target's own points are most of the support plane fitted on the scene, it is fitted
+    # again without them: the target is not its own support (the real shelf's flat chenille stems
+    # were, on a floor that returns almost no depth; pointcloud.extract.extract_target).
+    support_refit_without_target: bool = True
     min_object_points: int = 30
     fusion: str = "kinematic"
     fusion_refine: bool = False
@@ -159,7 +163,9 @@ class CaptureGraspResult:
     none (empty when there are grasps); ``up_cam``: the support's up direction in the camera frame
     and ``up_source`` where it came from (``pose`` or ``table plane``); ``scale``: metres per model
     unit (1 for depth or a metric model) and ``scale_source``; ``n_planned`` / ``n_colliding``:
-    grasps the planner returned / the final collision check removed; ``timings_ms`` per stage;
+    grasps the planner returned / the final collision check removed (``n_unverified``: those the
+    single depth view cannot vouch for, :mod:`graspview.capture.grasp_checks`, that the collision
+    check left); ``timings_ms`` per stage;
     ``views``: how each view was segmented (the reference view first; posed views only).
     """
 
@@ -186,9 +192,12 @@ class CaptureGraspResult:
     timings_ms: dict[str, float]
     notes: tuple[str, ...] = ()
     scale_residual_m: float | None = None
-    support_cam: SupportPlane | None = None  # the table, camera frame (None: none was found)
+    # The table, camera frame (None: none was found; implied at the target's lowest point when a
+    # pose gives "up" and no table was measured: then its band is 0).
+    support_cam: SupportPlane | None = None
     inputs: dict[str, str] = field(default_factory=dict)
     views: tuple[ViewSegmentation, ...] = ()  # per view: segmented or not, and why
+    n_unverified: int = 0  # removed by the single-view checks (capture.grasp_checks), not hits
 
     @property
     def ok(self) -> bool:

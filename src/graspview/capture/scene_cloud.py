@@ -74,6 +74,8 @@ class ExtractedTarget:
     masked: int = 0
     above: int = 0
     height_m: float | None = None
+    whole: NDArray[np.int64] | None = None
+    support_source: str = "none"
 
 
 def extract_capture_target(
@@ -108,8 +110,9 @@ def extract_capture_target(
             up=up_hint,
             # With a pose the table is level: within 25 deg of base up.
             max_tilt_deg=25.0 if T_base_cam is not None else cfg.plane_max_tilt_deg,
+            refit_support_without_target=cfg.support_refit_without_target,
         )
-    support = None
+    support, support_source = None, "none"
     if ex.support is not None:
         plane = ex.support
         if T_base_cam is not None:
@@ -119,6 +122,7 @@ def extract_capture_target(
         support = SupportPlane.from_plane(
             plane.normal, plane.offset, support_band(plane.signed_distance)
         )
+        support_source = "fitted"
     else:
         if T_base_cam is None:
             raise EmptyTargetError(
@@ -126,28 +130,62 @@ def extract_capture_target(
                 "no support plane (table) was found in the scene cloud, and without --poses the "
                 "up direction is unknown: pass --poses with T_base_cam",
             )
-        notes.append("no support plane found: the target's masked points were used as they are")
         up_cam, up_source = up_hint, "pose"
+    _check_kept(ex, cfg, source_path)
+    kept = ex.indices
+    unit_up = up_cam / np.linalg.norm(up_cam)
+    if support is None:
+        from graspview.capture.grasp_checks import implied_support
+
+        support, support_source = implied_support(points_cam[kept], unit_up), "implied"
+        notes.append(
+            "no support plane found: the target's masked points were used as they are, and the "
+            "support was taken at their lowest point (the object rests there or lower)"
+        )
+    height = float(np.percentile(support.elevation(points_cam[kept]), 95))
+    whole = _whole_target(points_cam, target, ex, excfg, support_source == "fitted")
+    return ExtractedTarget(
+        kept, unit_up, up_source, tuple(notes), support, ex.masked, ex.above, height, whole,
+        support_source,
+    )  # fmt: skip
+
+
+def _check_kept(ex: Any, cfg: CaptureGraspConfig, source_path: Path) -> None:
+    """Refuse a target with too few points above the support or after the clean-up."""
     if ex.above < cfg.min_object_points:
         raise EmptyTargetError(
             source_path,
             f"only {ex.above} target points lie above the support plane (need "
             f"{cfg.min_object_points}): the mask covers the table or the object is too flat/small",
         )
-    kept = ex.indices
-    if kept.size < cfg.min_object_points:
+    if ex.indices.size < cfg.min_object_points:
         raise EmptyTargetError(
             source_path,
-            f"object extraction kept {kept.size} of {ex.above} target points (need "
+            f"object extraction kept {ex.indices.size} of {ex.above} target points (need "
             f"{cfg.min_object_points})",
         )
-    height = None
-    if ex.support is not None:
-        height = float(np.percentile(ex.support.signed_distance[kept], 95))
-    unit_up = up_cam / np.linalg.norm(up_cam)
-    return ExtractedTarget(
-        kept, unit_up, up_source, tuple(notes), support, ex.masked, ex.above, height
-    )
+
+
+def _whole_target(
+    points_cam: NDArray[np.float64],
+    target: NDArray[np.bool_],
+    ex: Any,
+    excfg: Any,
+    fitted: bool,
+) -> NDArray[np.int64]:
+    """The target's masked points above the fitted support's cut that pass the outlier tests, in
+    every cluster (see :attr:`ExtractedTarget.whole`)."""
+    from dataclasses import replace as dc_replace
+
+    from graspview.pointcloud.extract import extract_object
+
+    idx = np.flatnonzero(target)
+    if fitted:
+        idx = idx[ex.support.signed_distance[idx] >= excfg.plane_distance]
+    if idx.size == 0:
+        return ex.indices
+    res = extract_object(points_cam[idx], dc_replace(excfg, remove_plane=False, dbscan_eps=None))
+    return np.union1d(idx[res.indices], ex.indices)
 
 
 def rgbd_cloud(capture: Capture, mask: NDArray[np.bool_], cfg: CaptureGraspConfig) -> SceneCloud:

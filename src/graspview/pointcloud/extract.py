@@ -259,6 +259,45 @@ class TargetExtraction:
     above: int
 
 
+def _support_fit(
+    P: NDArray[np.float64],
+    M: NDArray[np.bool_],
+    cfg: ExtractionConfig,
+    up: NDArray[np.float64],
+    max_tilt_deg: float,
+    refit_without_target: bool,
+) -> tuple[PlaneFit | None, float]:
+    """The support plane fitted on the scene ``P`` (``M``: the target's points) and the share of
+    the points it was fitted on that are its inliers; refitted on the other points when the
+    target's own points are most of its inliers (and ``refit_without_target``)."""
+
+    def fit(points: NDArray[np.float64]) -> PlaneFit | None:
+        return fit_plane_ransac(
+            points,
+            distance=cfg.plane_distance,
+            rng=np.random.default_rng(cfg.seed),
+            iterations=cfg.plane_iterations,
+            up=up,
+            max_tilt_deg=max_tilt_deg,
+            # Learned depth bends a table by more than the inlier band, so part of it may sit
+            # just "below" the fitted plane; noisy sensors put points under it too.
+            max_below_fraction=0.2,
+        )
+
+    plane = fit(P)
+    if plane is None:
+        return None, 0.0
+    if not (refit_without_target and np.mean(M[plane.inliers]) > 0.5 and (~M).sum() >= 3):
+        return plane, plane.inlier_fraction
+    other = fit(P[~M])
+    if other is None:
+        return None, 0.0
+    inliers = np.zeros(P.shape[0], bool)
+    inliers[~M] = other.inliers
+    distance = P @ np.asarray(other.normal, dtype=np.float64) + float(other.offset)
+    return PlaneFit(other.normal, other.offset, inliers, distance), other.inlier_fraction
+
+
 def extract_target(
     scene_points: ArrayLike,
     masked: ArrayLike,
@@ -266,6 +305,7 @@ def extract_target(
     *,
     up: ArrayLike | None = None,
     max_tilt_deg: float | None = None,
+    refit_support_without_target: bool = False,
 ) -> TargetExtraction:
     """The target's cloud in a fused scene: its masked points above the support, then the chain.
 
@@ -275,6 +315,15 @@ def extract_target(
     box lid), and removing it would remove the object. Masked points less than
     ``config.plane_distance`` above it go; the rest run through :func:`extract_object` without its
     own plane step.
+
+    ``refit_support_without_target``: where the target's own (masked) points are most of the
+    plane's inliers, the plane is fitted again on the other points (the returned plane's
+    ``inliers`` / ``signed_distance`` still cover every point; none passes
+    ``plane_min_inlier_fraction`` of those other points: no support). WHY: a target is not its
+    own support, and where it is the widest flat surface the camera measures (a flat pack on a
+    mirror-like shelf floor that returns almost no depth) the whole-scene plane is the target's
+    top, which then cuts the target away. Where the target is a minority of the plane (a table
+    under a banana and the table pixels in its mask) the plane is kept as fitted.
     """
     from dataclasses import replace
 
@@ -285,19 +334,10 @@ def extract_target(
         raise ValueError(f"masked has {M.shape[0]} entries for {P.shape[0]} points")
     up_vec = np.asarray(cfg.up_base if up is None else up, dtype=np.float64)
     idx = np.flatnonzero(M)
-    plane = fit_plane_ransac(
-        P,
-        distance=cfg.plane_distance,
-        rng=np.random.default_rng(cfg.seed),
-        iterations=cfg.plane_iterations,
-        up=up_vec,
-        max_tilt_deg=cfg.plane_max_tilt_deg if max_tilt_deg is None else max_tilt_deg,
-        # Learned depth bends a table by more than the inlier band, so part of it may sit just
-        # "below" the fitted plane; noisy sensors put points under it too.
-        max_below_fraction=0.2,
-    )
+    tilt = cfg.plane_max_tilt_deg if max_tilt_deg is None else max_tilt_deg
+    plane, fraction = _support_fit(P, M, cfg, up_vec, tilt, refit_support_without_target)
     support = None
-    if plane is not None and plane.inlier_fraction >= cfg.plane_min_inlier_fraction:
+    if plane is not None and fraction >= cfg.plane_min_inlier_fraction:
         support = plane
         idx = idx[plane.signed_distance[idx] >= cfg.plane_distance]
     above = int(idx.size)
