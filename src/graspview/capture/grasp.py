@@ -625,30 +625,31 @@ def _unverified(
 def _all_removed_reason(
     n_planned: int, colliding: NDArray[np.bool_], unverified: _Unverified
 ) -> str:
-    """Why none of ``n_planned`` grasps is left after the final checks, the most telling first."""
-    n_one, n_unseen = int(unverified.one_sided.sum()), int(unverified.unseen.sum())
-    parts = []
+    """Why none of ``n_planned`` grasps is left after the final checks: the collision check's
+    count first, then the single-view checks' (each grasp counted once, by the first check that
+    removed it)."""
+    n_hit = int(colliding.sum())
+    one = unverified.one_sided & ~colliding
+    n_one, n_unseen = int(one.sum()), int((unverified.unseen & ~colliding & ~one).sum())
+    if n_one == 0 and n_unseen == 0:
+        return (
+            f"all {n_planned} planned grasps collide with the full-density scene cloud or reach "
+            "under the support"
+        )
+    parts = [f"of the {n_planned} planned grasps, {n_hit} collide with the full-density scene "
+             "cloud or reach under the support"]  # fmt: skip
     if n_one:
         parts.append(
-            f"one_sided: {n_one} of the {n_planned} planned grasps would close their far pad on "
-            "the back of the face this depth view sees (the far contact's measured surface faces "
-            "the near pad), so the object's depth there is unmeasured and the far pad may be "
-            "inside it"
+            f"one_sided: {n_one} would close their far pad on the back of the face this depth "
+            "view sees (the far contact's measured surface faces the near pad), so the object's "
+            "depth there is unmeasured and the far pad may be inside it"
         )
     if n_unseen:
         parts.append(
             f"unseen_side: {n_unseen} close on a side of the object this view did not see end "
-            f"({unverified.hidden} behind a nearer surface, {unverified.outside} outside the "
-            f"image, {unverified.on_target} on the target's mask where the view has no depth): "
-            "the object may go on under the pad"
-        )
-    n_hit = int((colliding & ~unverified.one_sided & ~unverified.unseen).sum())
-    if n_hit or not parts:
-        parts.append(
-            f"{n_hit} collide with the full-density scene cloud or reach under the support"
-            if parts
-            else f"all {n_planned} planned grasps collide with the full-density scene cloud or "
-            "reach under the support"
+            f"(of all the grasps this check flagged, {unverified.hidden} behind a nearer surface, "
+            f"{unverified.outside} outside the image, {unverified.on_target} on the target's mask "
+            "where the view has no depth): the object may go on under the pad"
         )
     return "; ".join(parts)
 

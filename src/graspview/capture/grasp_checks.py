@@ -40,15 +40,32 @@ class OneSided:
     judged: int
 
 
-def camera_facing_normals(points_cam: NDArray[np.float64], k: int = 12) -> NDArray[np.float64]:
-    """PCA normals of a single view's points, each turned towards the camera (the origin): the
-    side the sensor measured it from, the only sign a depth image knows."""
-    from graspview.pointcloud.normals import estimate_normals
+def camera_facing_normals(
+    points_cam: NDArray[np.float64], voxel: float = 0.004, radius: float = 0.012
+) -> NDArray[np.float64]:
+    """Normals of a single view's points, each turned towards the camera (the origin): the side
+    the sensor measured it from, the only sign a depth image knows.
 
-    normals = estimate_normals(points_cam, k)
-    flip = np.sum(normals * points_cam, axis=1) > 0
-    normals[flip] *= -1.0
-    return normals
+    Each point gets its ``voxel`` cell's normal: the smallest-variance direction of the cell
+    centroids within ``radius`` of the cell's (the planner's 4 mm grid; the extraction's 12 mm
+    outlier radius). WHY not the k nearest raw points: a sensor's depth noise (several mm at a
+    metre) is wider than a dense cloud's k-neighbourhood, whose "normal" is then the noise's."""
+    from scipy.spatial import cKDTree
+
+    from graspview.pointcloud.filters import voxel_downsample
+
+    P = np.asarray(points_cam, dtype=np.float64)
+    grid = voxel_downsample(P, voxel)
+    centres = grid.points
+    cell_normals = np.zeros_like(centres)
+    cell_normals[:, 2] = -1.0
+    for i, nbr in enumerate(cKDTree(centres).query_ball_point(centres, radius)):
+        if len(nbr) >= 3:
+            local = centres[nbr] - centres[nbr].mean(axis=0)
+            cell_normals[i] = np.linalg.eigh(local.T @ local)[1][:, 0]
+    flip = np.sum(cell_normals * centres, axis=1) > 0
+    cell_normals[flip] *= -1.0
+    return cell_normals[grid.inverse]
 
 
 def one_sided_grasps(
