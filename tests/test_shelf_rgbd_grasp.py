@@ -52,13 +52,15 @@ def _run(view: str, obj: str, tmp_path: Path):
 @pytest.mark.parametrize(
     ("view", "expected"),
     [
-        # Seen head-on: only its front face has depth, a 19 mm "plate" of sensor noise; both
-        # planned grasps closed on its back.
+        # Seen head-on: only its front face has depth, a 19 mm "plate" of sensor noise; every
+        # planned grasp closed on its back.
         ("frame-000001", "one_sided: 2 would close their far pad on the back of the face"),
-        # Front and side face seen: the sparse depth split the side face off the planner's
-        # cluster; the footprint on all of the box's points is wider than the opening both ways.
+        # Front and side face seen: the sparse depth split the side face (15 mm away) off the
+        # planner's cluster; the footprint with it is wider than the opening both ways.
         ("frame-000009", "too_wide: the object's footprint is"),
-        ("frame-000011", "too_wide: the object's footprint is"),
+        # Seen from above the front face: its top is not in the mask, the front face is again a
+        # 19 mm plate and all 9 planned grasps closed on its back.
+        ("frame-000011", "one_sided: 9 would close their far pad on the back of the face"),
     ],
 )
 def test_the_tissue_box_gets_a_reason_not_a_grasp(view: str, expected: str, tmp_path) -> None:

@@ -86,6 +86,11 @@ class CaptureGraspConfig:
     # again without them: the target is not its own support (the real shelf's flat chenille stems
     # were, on a floor that returns almost no depth; pointcloud.extract.extract_target).
     support_refit_without_target: bool = True
+    # The footprint (the too_wide refusal) is measured on the kept cluster and the target's parts
+    # split off it by less than a 2F-85 finger (14 mm) with the planner's 4 mm clearance on both
+    # sides: a finger cannot go between them, so a grasp closes across both (the real shelf's
+    # tissue box: its side face, 15 mm from the front face's cluster on the sparse depth).
+    footprint_gap_m: float = 0.022
     min_object_points: int = 30
     fusion: str = "kinematic"
     fusion_refine: bool = False

@@ -63,7 +63,14 @@ class ExtractedTarget:
 
     ``masked`` / ``above``: the target's masked points and those more than the extraction's band
     (``CaptureGraspConfig.plane_distance``) above the support plane; ``height_m``: how far the kept
-    points rise above that plane (their 95th percentile; ``None`` without a support plane).
+    points rise above that plane (their 95th percentile; ``None`` without a support plane);
+    ``whole``: the kept cluster (``indices``) and the clusters of the target's other masked points
+    above that band (those that pass the outlier tests) that come within
+    ``CaptureGraspConfig.footprint_gap_m`` of it: what the object's footprint is measured on,
+    since one view's sparse depth splits an oblique face off the cluster the planner gets;
+    ``support_source``: ``"fitted"`` (on the scene), ``"implied"`` (no support measured: the plane
+    through the target's lowest point, :func:`~graspview.capture.grasp_checks.implied_support`) or
+    ``"none"``.
     """
 
     indices: NDArray[np.int64]
@@ -143,7 +150,9 @@ def extract_capture_target(
             "support was taken at their lowest point (the object rests there or lower)"
         )
     height = float(np.percentile(support.elevation(points_cam[kept]), 95))
-    whole = _whole_target(points_cam, target, ex, excfg, support_source == "fitted")
+    whole = _whole_target(
+        points_cam, target, ex, excfg, support_source == "fitted", cfg.footprint_gap_m
+    )
     return ExtractedTarget(
         kept, unit_up, up_source, tuple(notes), support, ex.masked, ex.above, height, whole,
         support_source,
@@ -172,20 +181,32 @@ def _whole_target(
     ex: Any,
     excfg: Any,
     fitted: bool,
+    gap: float,
 ) -> NDArray[np.int64]:
-    """The target's masked points above the fitted support's cut that pass the outlier tests, in
-    every cluster (see :attr:`ExtractedTarget.whole`)."""
+    """The kept cluster and the parts of the target it was split from (see
+    :attr:`ExtractedTarget.whole`): the target's masked points above the fitted support's cut that
+    pass the outlier tests, clustered as the extraction clusters, and every cluster that comes
+    within ``gap`` of the kept one."""
     from dataclasses import replace as dc_replace
 
+    from scipy.spatial import cKDTree
+
+    from graspview.pointcloud.cluster import dbscan_labels
     from graspview.pointcloud.extract import extract_object
 
     idx = np.flatnonzero(target)
     if fitted:
         idx = idx[ex.support.signed_distance[idx] >= excfg.plane_distance]
-    if idx.size == 0:
-        return ex.indices
     res = extract_object(points_cam[idx], dc_replace(excfg, remove_plane=False, dbscan_eps=None))
-    return np.union1d(idx[res.indices], ex.indices)
+    extra = np.setdiff1d(idx[res.indices], ex.indices)
+    if extra.size == 0 or ex.indices.size == 0 or excfg.dbscan_eps is None:
+        return ex.indices
+    labels = dbscan_labels(
+        points_cam[extra], eps=excfg.dbscan_eps, min_points=excfg.dbscan_min_points
+    )
+    distance, _ = cKDTree(points_cam[ex.indices]).query(points_cam[extra])
+    near = [lab for lab in np.unique(labels[labels >= 0]) if distance[labels == lab].min() <= gap]
+    return np.union1d(ex.indices, extra[np.isin(labels, near)])
 
 
 def rgbd_cloud(capture: Capture, mask: NDArray[np.bool_], cfg: CaptureGraspConfig) -> SceneCloud:
