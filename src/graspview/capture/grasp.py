@@ -8,7 +8,9 @@ Two paths, as in the paper:
   chain (support plane fitted on the whole scene cloud, points above it, voxel, statistical and
   radius outliers, DBSCAN largest cluster), a grasp planner from the registry (``antipodal`` by
   default; ``graspnet`` where installed) and a final collision check of every grasp against the
-  full-density scene cloud.
+  full-density scene cloud, then the checks of what one depth view can vouch for
+  (:mod:`graspview.capture.grasp_checks`: no far pad on the back of the one face it sees, no pad
+  on a side it did not see end).
 - **RGB-only** (several ``--rgb`` with ``--poses``): a reconstruction backend from the registry
   (``--geometry``, VGGT semantics: the first image is the model frame), metric scale from the poses
   (:func:`graspview.geometry.motion_scale.fit_scale`, the paper's online metric alignment) unless
