@@ -63,7 +63,14 @@ class ExtractedTarget:
 
     ``masked`` / ``above``: the target's masked points and those more than the extraction's band
     (``CaptureGraspConfig.plane_distance``) above the support plane; ``height_m``: how far the kept
-    points rise above that plane (their 95th percentile; ``None`` without a support plane).
+    points rise above that plane (their 95th percentile; ``None`` without a support plane);
+    ``whole``: the kept cluster (``indices``) and the clusters of the target's other masked points
+    above that band (those that pass the outlier tests) that come within
+    ``CaptureGraspConfig.footprint_gap_m`` of it: what the object's footprint is measured on,
+    since one view's sparse depth splits an oblique face off the cluster the planner gets;
+    ``support_source``: ``"fitted"`` (on the scene), ``"implied"`` (no support measured: the plane
+    through the target's lowest point, :func:`~graspview.capture.grasp_checks.implied_support`) or
+    ``"none"``.
     """
 
     indices: NDArray[np.int64]
@@ -74,6 +81,8 @@ class ExtractedTarget:
     masked: int = 0
     above: int = 0
     height_m: float | None = None
+    whole: NDArray[np.int64] | None = None
+    support_source: str = "none"
 
 
 def extract_capture_target(
@@ -108,8 +117,9 @@ def extract_capture_target(
             up=up_hint,
             # With a pose the table is level: within 25 deg of base up.
             max_tilt_deg=25.0 if T_base_cam is not None else cfg.plane_max_tilt_deg,
+            refit_support_without_target=cfg.support_refit_without_target,
         )
-    support = None
+    support, support_source = None, "none"
     if ex.support is not None:
         plane = ex.support
         if T_base_cam is not None:
@@ -119,6 +129,7 @@ def extract_capture_target(
         support = SupportPlane.from_plane(
             plane.normal, plane.offset, support_band(plane.signed_distance)
         )
+        support_source = "fitted"
     else:
         if T_base_cam is None:
             raise EmptyTargetError(
@@ -126,28 +137,76 @@ def extract_capture_target(
                 "no support plane (table) was found in the scene cloud, and without --poses the "
                 "up direction is unknown: pass --poses with T_base_cam",
             )
-        notes.append("no support plane found: the target's masked points were used as they are")
         up_cam, up_source = up_hint, "pose"
+    _check_kept(ex, cfg, source_path)
+    kept = ex.indices
+    unit_up = up_cam / np.linalg.norm(up_cam)
+    if support is None:
+        from graspview.capture.grasp_checks import implied_support
+
+        support, support_source = implied_support(points_cam[kept], unit_up), "implied"
+        notes.append(
+            "no support plane found: the target's masked points were used as they are, and the "
+            "support was taken at their lowest point (the object rests there or lower)"
+        )
+    height = float(np.percentile(support.elevation(points_cam[kept]), 95))
+    whole = _whole_target(
+        points_cam, target, ex, excfg, support_source == "fitted", cfg.footprint_gap_m
+    )
+    return ExtractedTarget(
+        kept, unit_up, up_source, tuple(notes), support, ex.masked, ex.above, height, whole,
+        support_source,
+    )  # fmt: skip
+
+
+def _check_kept(ex: Any, cfg: CaptureGraspConfig, source_path: Path) -> None:
+    """Refuse a target with too few points above the support or after the clean-up."""
     if ex.above < cfg.min_object_points:
         raise EmptyTargetError(
             source_path,
             f"only {ex.above} target points lie above the support plane (need "
             f"{cfg.min_object_points}): the mask covers the table or the object is too flat/small",
         )
-    kept = ex.indices
-    if kept.size < cfg.min_object_points:
+    if ex.indices.size < cfg.min_object_points:
         raise EmptyTargetError(
             source_path,
-            f"object extraction kept {kept.size} of {ex.above} target points (need "
+            f"object extraction kept {ex.indices.size} of {ex.above} target points (need "
             f"{cfg.min_object_points})",
         )
-    height = None
-    if ex.support is not None:
-        height = float(np.percentile(ex.support.signed_distance[kept], 95))
-    unit_up = up_cam / np.linalg.norm(up_cam)
-    return ExtractedTarget(
-        kept, unit_up, up_source, tuple(notes), support, ex.masked, ex.above, height
+
+
+def _whole_target(
+    points_cam: NDArray[np.float64],
+    target: NDArray[np.bool_],
+    ex: Any,
+    excfg: Any,
+    fitted: bool,
+    gap: float,
+) -> NDArray[np.int64]:
+    """The kept cluster and the parts of the target it was split from (see
+    :attr:`ExtractedTarget.whole`): the target's masked points above the fitted support's cut that
+    pass the outlier tests, clustered as the extraction clusters, and every cluster that comes
+    within ``gap`` of the kept one."""
+    from dataclasses import replace as dc_replace
+
+    from scipy.spatial import cKDTree
+
+    from graspview.pointcloud.cluster import dbscan_labels
+    from graspview.pointcloud.extract import extract_object
+
+    idx = np.flatnonzero(target)
+    if fitted:
+        idx = idx[ex.support.signed_distance[idx] >= excfg.plane_distance]
+    res = extract_object(points_cam[idx], dc_replace(excfg, remove_plane=False, dbscan_eps=None))
+    extra = np.setdiff1d(idx[res.indices], ex.indices)
+    if extra.size == 0 or ex.indices.size == 0 or excfg.dbscan_eps is None:
+        return ex.indices
+    labels = dbscan_labels(
+        points_cam[extra], eps=excfg.dbscan_eps, min_points=excfg.dbscan_min_points
     )
+    distance, _ = cKDTree(points_cam[ex.indices]).query(points_cam[extra])
+    near = [lab for lab in np.unique(labels[labels >= 0]) if distance[labels == lab].min() <= gap]
+    return np.union1d(ex.indices, extra[np.isin(labels, near)])
 
 
 def rgbd_cloud(capture: Capture, mask: NDArray[np.bool_], cfg: CaptureGraspConfig) -> SceneCloud:
