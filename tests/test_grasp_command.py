@@ -555,11 +555,12 @@ def test_rgb_only_shelf_tissue_box_is_refused_as_wider_than_the_gripper() -> Non
     assert "wider than the gripper's 85 mm opening" in box.reason
 
 
-def _table_scene(slab_height: float) -> tuple[np.ndarray, np.ndarray]:
-    """A 40 x 40 cm table (3 mm noise) 0.5 m below the camera and an 8 x 8 cm slab on it, seen from
-    above (camera y down = gravity): its top face and sides, the target mask on the slab."""
+def _table_scene(slab_height: float, table_noise: float = 0.001) -> tuple[np.ndarray, np.ndarray]:
+    """A 40 x 40 cm table (``table_noise`` sigma) 0.5 m below the camera and an 8 x 8 cm slab on
+    it, seen from above (camera y down = gravity): its top face and sides, the target mask on the
+    slab."""
     rng = np.random.default_rng(1)
-    table = np.c_[rng.uniform(-0.2, 0.2, (6000, 2)), 0.5 + rng.normal(0.0, 0.001, 6000)]
+    table = np.c_[rng.uniform(-0.2, 0.2, (6000, 2)), 0.5 + rng.normal(0.0, table_noise, 6000)]
     n_top = 1500
     top = np.c_[rng.uniform(-0.04, 0.04, (n_top, 2)), np.full(n_top, 0.5 - slab_height)]
     z = rng.uniform(0.5 - slab_height, 0.5, 400)
@@ -571,26 +572,34 @@ def _table_scene(slab_height: float) -> tuple[np.ndarray, np.ndarray]:
     return points, target
 
 
-@pytest.mark.parametrize(("height", "flat"), [(0.008, True), (0.014, False), (0.03, False)])
-def test_a_target_that_barely_clears_the_support_band_is_refused_as_too_flat(
-    height: float, flat: bool
+@pytest.mark.parametrize(
+    ("height", "table_noise", "band", "flat"),
+    [
+        # thinner than the cut plus the band, as a 6.5 mm ruler that the 2F-85 holds: planned on
+        (0.008, 0.001, 0.004, False),
+        (0.03, 0.001, 0.004, False),
+        (0.0075, 0.003, 0.008, True),  # inside a noisy support's band: not told from it
+        (0.014, 0.003, 0.008, False),
+    ],
+)
+def test_a_target_inside_its_supports_noise_band_is_refused_as_too_flat(
+    height: float, table_noise: float, band: float, flat: bool
 ) -> None:
     from graspview.capture.grasp import _flatness_reason
     from graspview.capture.result import CaptureGraspConfig
     from graspview.capture.scene_cloud import extract_capture_target
     from graspview.timing import StageTimer
 
-    points, target = _table_scene(height)
+    points, target = _table_scene(height, table_noise)
     cfg = CaptureGraspConfig()
     ex = extract_capture_target(points, target, None, cfg, StageTimer(), Path("scene.png"))
     assert ex.support is not None and ex.height_m is not None
     assert ex.height_m == pytest.approx(height, abs=0.002)
+    assert ex.support.band == pytest.approx(band, abs=5e-4)
     reason = _flatness_reason(ex, cfg)
     if flat:
-        # The table's 1 mm noise gives the smallest band, 4 mm: the slab must rise 10 mm.
-        assert ex.support.band == pytest.approx(0.004)
-        assert reason.startswith("too_flat: the target rises 8.")
-        assert "6 mm cut plus the support's 4.0 mm noise band" in reason
+        assert reason.startswith("too_flat: the target rises 6.")
+        assert "inside the support's 8.0 mm noise band" in reason
         assert "too flat to tell from its support" in reason
     else:
         assert reason == ""

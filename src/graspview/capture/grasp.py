@@ -247,23 +247,25 @@ def _width_reason(footprint: tuple[float, float], planner: Any) -> tuple[str, bo
 
 
 def _flatness_reason(target: ExtractedTarget, cfg: CaptureGraspConfig) -> str:
-    """Why the target is too flat to plan on (empty when it is not): its kept points do not clear
-    the extraction's cut (``cfg.plane_distance`` above the support plane) by the support's own
+    """Why the target is too flat to plan on (empty when it is not): the top of its kept points
+    (their 95th percentile height above the support plane) does not clear the support's own
     measured noise band (:func:`~graspview.hardware.gripper.support_band`: 2.5 robust sigmas of
     the scene's heights within 2 cm of the plane, 4-8 mm; 0 for a support implied at the target's
     lowest point, of which nothing was measured).
 
-    WHY: the extraction drops the target's points below the cut, and the planner and the collision
-    check treat them as the support. When what is left is thinner than the support's noise, the
-    object is as flat as that noise: the planner would close on a sliver of its top while the
-    rest of it is not even an obstacle. (The real shelf's chenille stems got such slivers from a
-    plane fitted through the pack itself; the plane is now fitted again without the target's points
-    where they are most of it, ``CaptureGraspConfig.support_refit_without_target``.)
+    WHY: the support's own points scatter up to that band above the plane, so a target whose top
+    stays inside it cannot be told from its support: the planner would close on a sliver of noise
+    while the rest of the object is not even an obstacle. (The real shelf's chenille stems got such
+    slivers from a plane fitted through the pack on a mirror floor, band 8 mm; the plane is now
+    fitted again without the target's points where they are most of it,
+    ``CaptureGraspConfig.support_refit_without_target``.) The extraction's cut
+    (``cfg.plane_distance``) is not added to the band: every kept point already clears it, and
+    adding it refused a 6.5 mm ruler on a clean table (band 4 mm) that the 2F-85 holds.
     """
     if target.height_m is None or target.support is None:
         return ""
     cut, noise = cfg.plane_distance, target.support.band
-    if target.height_m >= cut + noise:
+    if target.height_m >= noise:
         return ""
     share = 1.0 - target.above / max(1, target.masked)
     plane = (
@@ -274,8 +276,8 @@ def _flatness_reason(target: ExtractedTarget, cfg: CaptureGraspConfig) -> str:
     dropped = target.masked - target.above
     return (
         f"too_flat: the target rises {1000 * target.height_m:.1f} mm above the {plane} (95 % of "
-        f"its kept points), less than the {1000 * cut:.0f} mm cut plus the support's "
-        f"{1000 * noise:.1f} mm noise band, and {dropped} of its {target.masked} points "
+        f"its kept points), inside the support's {1000 * noise:.1f} mm noise band, and "
+        f"{dropped} of its {target.masked} points "
         f"({share:.0%}) lie within {1000 * cut:.0f} mm of the plane or below it: the object is "
         "too flat to tell from its support in this geometry"
     )
