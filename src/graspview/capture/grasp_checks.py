@@ -8,6 +8,9 @@ on one RGB-D frame (:mod:`graspview.capture.grasp`):
   on a second, opposite face. The object's depth there is unmeasured: a tissue box seen head-on is
   a 10-20 mm thick "plate" of sensor noise to a planner whose antipodality ignores the normals'
   sign, and the far pad would go down inside the box.
+- :func:`unseen_sides`: a grasp whose pad closes on a side of the object that the view did not
+  see end (behind a nearer surface, outside the image, or on the target's mask without depth)
+  may close on an object that goes on under the pad.
 - :func:`implied_support`: an object rests on something at or below its lowest measured point. A
   support the sensor did not measure (a mirror-like floor returns no depth, or the depth of the
   reflection below it) is still there: without that plane a planner approaches from below.
