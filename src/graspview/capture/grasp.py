@@ -554,11 +554,13 @@ def _plan_grasps(
     gravity_cam = -target.up_cam
     flat_note = _flatness_reason(target, cfg)
     whole = object_points if target.whole is None else scene[target.whole]
-    width_note, refuse = _width_reason(_footprint_m(whole, target.up_cam), planner)
+    # A flat target's reason says why; the sliver's footprint says nothing, so it is not measured.
+    width_note, refuse = (
+        ("", False) if flat_note else _width_reason(_footprint_m(whole, target.up_cam), planner)
+    )
     with timer("plan"):
         if flat_note:
             planned = GraspSet.empty(flat_note)
-            width_note = ""  # the flat reason says why; the sliver's footprint says nothing
         elif refuse:
             planned = GraspSet.empty(width_note)
         else:
