@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -330,12 +331,10 @@ def test_grasp_cli_documents_and_passes_segment_views(monkeypatch) -> None:
     assert seen["config"].segment_views == "reference"
 
 
-@pytest.mark.slow
-def test_transferred_masks_on_real_shelf_views() -> None:
-    # The tissue box of the ten real shelf views (mvs geometry), prompted by the box of its
-    # hand-drawn outline in view 0; every other view is cut from the transferred prompt. Measured
-    # (IoU against the outlines): 0.93 in view 0; the nine others 0.73-0.94, mean 0.86.
-    from graspview.bench.segment_quality import box_prompt, load_polygons, scores
+def _shelf_tissue_box() -> tuple[Any, list[np.ndarray], list[float]]:
+    """The ten real shelf views (RGB and poses), each view's hand-drawn tissue-box outline, and the
+    box of its outline in view 0 (the prompt); skips where ``../shared`` is absent."""
+    from graspview.bench.segment_quality import box_prompt, load_polygons
 
     root = Path(__file__).resolve().parents[1]
     data = root.parent / "shared" / "data" / "apc16-shelf-dev"
@@ -346,12 +345,21 @@ def test_transferred_masks_on_real_shelf_views() -> None:
         [data / "rgb" / n for n in names], intrinsics=data / "K.json", poses=data / "poses.json"
     )
     outlines = load_polygons(root / "data" / "annotations" / "apc16-shelf-dev.json", capture.hw)
-    ids = [n.split(".")[0] for n in names]
-    obj = "kleenex_tissue_box"
-    box = box_prompt(outlines[ids[0]][obj]).tolist()
+    per_view = [outlines[n.split(".")[0]]["kleenex_tissue_box"] for n in names]
+    return capture, per_view, box_prompt(per_view[0]).tolist()
+
+
+@pytest.mark.slow
+def test_transferred_masks_on_real_shelf_views() -> None:
+    # The tissue box of the ten real shelf views (mvs geometry), prompted by the box of its
+    # hand-drawn outline in view 0; every other view is cut from the transferred prompt. Measured
+    # (IoU against the outlines): 0.93 in view 0; the nine others 0.73-0.94, mean 0.86.
+    from graspview.bench.segment_quality import scores
+
+    capture, outline, box = _shelf_tissue_box()
     result = grasp_from_capture(capture, prompt_box=box, geometry="mvs")
     assert all(r.segmented for r in result.views), [r.note for r in result.views]
-    ious = [scores(r.mask.mask, outlines[ids[r.view]][obj])["iou"] for r in result.views]
+    ious = [scores(r.mask.mask, outline[r.view])["iou"] for r in result.views]
     assert ious[0] > 0.88
     assert np.mean(ious[1:]) > 0.8 and min(ious[1:]) > 0.65, ious
 
@@ -377,21 +385,10 @@ def test_the_view_vote_on_real_shelf_views() -> None:
     # 0.868 -> 0.872 (view 1 0.858 -> 0.907, view 6 0.826 -> 0.809; with the pose refinement
     # before it 0.860 -> 0.871, view 1 0.727 -> 0.909); view 0 keeps its own cut (0.927); the box
     # is refused either way.
-    from graspview.bench.segment_quality import box_prompt, load_polygons, scores
+    from graspview.bench.segment_quality import scores
     from graspview.capture.grasp import _backend
 
-    root = Path(__file__).resolve().parents[1]
-    data = root.parent / "shared" / "data" / "apc16-shelf-dev"
-    if not (data / "poses.json").is_file():
-        pytest.skip(f"real posed views not found at {data}")
-    names = json.loads((data / "poses.json").read_text())["images"]
-    capture = load_capture(
-        [data / "rgb" / n for n in names], intrinsics=data / "K.json", poses=data / "poses.json"
-    )
-    outlines = load_polygons(root / "data" / "annotations" / "apc16-shelf-dev.json", capture.hw)
-    ids = [n.split(".")[0] for n in names]
-    obj = "kleenex_tissue_box"
-    box = box_prompt(outlines[ids[0]][obj]).tolist()
+    capture, outline, box = _shelf_tissue_box()
     geometry = _ReconstructedOnce(_backend("geometry", "mvs", {})[0])
     voted = CaptureGraspConfig(view_vote="others")
     off = grasp_from_capture(capture, prompt_box=box, geometry=geometry)
@@ -405,7 +402,7 @@ def test_the_view_vote_on_real_shelf_views() -> None:
     assert all(r.mask.source.endswith("+view vote") for r in vote.views[1:])
 
     def ious(result) -> list[float]:
-        return [scores(r.mask.mask, outlines[ids[r.view]][obj])["iou"] for r in result.views]
+        return [scores(r.mask.mask, outline[r.view])["iou"] for r in result.views]
 
     before, after = ious(off), ious(vote)
     assert np.mean(after[1:]) > 0.85 and min(after[1:]) > 0.75, after
